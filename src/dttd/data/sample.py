@@ -1,0 +1,61 @@
+"""The sample contract: what every dataset yields for one object instance (DESIGN.md section 2).
+
+A batch is the same dict with a leading batch dimension on every tensor (``frame`` becomes a
+list of strings); ``torch.utils.data.default_collate`` builds it, so no custom collate is needed
+as long as every dataset uses a fixed crop size ``S``, point count ``N`` and model-point count ``M``.
+"""
+
+from __future__ import annotations
+
+from typing import TypedDict
+
+import torch
+
+__all__ = ["SAMPLE_KEYS", "Sample", "validate_sample"]
+
+
+class Sample(TypedDict):
+    rgb: torch.Tensor  # float32 (3, S, S), ImageNet-normalised on the 0-1 scale
+    points: torch.Tensor  # float32 (N, 3), observed points, camera frame, metres
+    choose: torch.Tensor  # int64 (N,), flat indices into the S x S crop
+    model_points: torch.Tensor  # float32 (M, 3), CAD points, object frame, metres
+    target: torch.Tensor  # float32 (M, 3), model_points under the ground-truth pose
+    R: torch.Tensor  # float32 (3, 3)
+    t: torch.Tensor  # float32 (3,)
+    obj_id: torch.Tensor  # int64 (), 0-based class index
+    depth_add: torch.Tensor  # float32 (), metres; NaN where no reference depth exists
+    frame: str  # frame id, e.g. "scene38/data/00001"
+
+
+SAMPLE_KEYS = tuple(Sample.__annotations__)
+
+
+def validate_sample(sample: dict) -> None:
+    """Raise ``ValueError`` naming the offending key when ``sample`` breaks the contract."""
+    missing = [k for k in SAMPLE_KEYS if k not in sample]
+    if missing:
+        raise ValueError(f"sample is missing keys {missing}")
+    rgb, pts, choose = sample["rgb"], sample["points"], sample["choose"]
+    if (
+        rgb.dtype != torch.float32
+        or rgb.ndim != 3
+        or rgb.shape[0] != 3
+        or rgb.shape[1] != rgb.shape[2]
+    ):
+        raise ValueError(f"rgb must be float32 (3, S, S), got {rgb.dtype} {tuple(rgb.shape)}")
+    if pts.dtype != torch.float32 or pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be float32 (N, 3), got {pts.dtype} {tuple(pts.shape)}")
+    if choose.dtype != torch.int64 or choose.shape != (pts.shape[0],):
+        raise ValueError(f"choose must be int64 (N,), got {choose.dtype} {tuple(choose.shape)}")
+    S = rgb.shape[1]
+    if choose.numel() and (int(choose.min()) < 0 or int(choose.max()) >= S * S):
+        raise ValueError(f"choose indexes outside the {S}x{S} crop")
+    mp, tg = sample["model_points"], sample["target"]
+    if mp.ndim != 2 or mp.shape[1] != 3 or tg.shape != mp.shape:
+        raise ValueError(
+            f"model_points/target must be (M, 3), got {tuple(mp.shape)} / {tuple(tg.shape)}"
+        )
+    if sample["R"].shape != (3, 3) or sample["t"].shape != (3,):
+        raise ValueError("R must be (3, 3) and t (3,)")
+    if sample["obj_id"].dtype != torch.int64 or sample["obj_id"].ndim != 0:
+        raise ValueError("obj_id must be an int64 scalar tensor")
