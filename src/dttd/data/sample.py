@@ -25,6 +25,8 @@ class Sample(TypedDict):
     obj_id: torch.Tensor  # int64 (), 0-based class index
     depth_add: torch.Tensor  # float32 (), metres; NaN where no reference depth exists
     frame: str  # frame id, e.g. "scene38/data/00001"
+    valid: torch.Tensor  # bool (), False for an instance whose detection was lost (YCB-Video with
+    #   PoseCNN masks): its inputs are placeholders and the metrics count it as a failure
 
 
 SAMPLE_KEYS = tuple(Sample.__annotations__)
@@ -57,5 +59,7 @@ def validate_sample(sample: dict) -> None:
         )
     if sample["R"].shape != (3, 3) or sample["t"].shape != (3,):
         raise ValueError("R must be (3, 3) and t (3,)")
+    if sample["valid"].dtype != torch.bool or sample["valid"].ndim != 0:
+        raise ValueError("valid must be a bool scalar tensor")
     if sample["obj_id"].dtype != torch.int64 or sample["obj_id"].ndim != 0:
         raise ValueError("obj_id must be an int64 scalar tensor")
