@@ -25,15 +25,37 @@ from __future__ import annotations
 import csv
 import json
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
+
+from dttd.data.instances import (
+    CropData,
+    DatasetError,
+    InstanceDataset,
+    InstanceRecord,
+    check_depth_units,
+    check_pose,
+    crop_box,
+    depth_add,
+    file_looks_complete,
+    find_objects_file,
+    label_ids,
+    load_points_xyz,
+    mask_bbox,
+    read_image,
+    resolve_split,
+    resolve_symmetric,
+)
 
 __all__ = [
+    "DTTDMobileDataset",
     "frame_is_complete",
     "frame_paths",
+    "read_objectids",
     "write_frame",
     "write_object_points",
     "write_objectids",
@@ -171,3 +193,210 @@ def write_split(root: str | os.PathLike, split: str, frames: Iterable[str]) -> P
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("".join(f"{f}\n" for f in frames))
     return path
+
+
+# --------------------------------------------------------------------------------------------
+# Reader
+
+MM = 1000.0  # depth PNGs store millimetres
+
+
+def read_objectids(path: str | os.PathLike) -> dict[int, str]:
+    """Id on disk (1-based) -> name from an ``objectids.csv`` with header ``id,name``."""
+    path = Path(path)
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        out = {int(r["id"]): r["name"].strip() for r in rows}
+    except (OSError, KeyError, ValueError, TypeError) as e:
+        raise DatasetError(f"{path}: not an 'id,name' objects list ({e!r})") from None
+    if not out or min(out) < 1:
+        raise DatasetError(f"{path}: objects list is empty or has ids < 1")
+    return out
+
+
+def _read_meta(path: Path) -> dict:
+    try:
+        meta = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: meta file is missing (frame not in the dataset?)") from None
+    except (OSError, ValueError) as e:
+        raise DatasetError(f"{path}: unreadable or truncated meta JSON ({e})") from None
+    for key in ("objects", "object_poses", "intrinsic"):
+        if key not in meta:
+            raise DatasetError(f"{path}: meta has no '{key}'")
+    K = np.asarray(meta["intrinsic"], dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise DatasetError(f"{path}: 'intrinsic' is not a valid 3x3 camera matrix: {K.tolist()}")
+    meta["K"] = K
+    return meta
+
+
+class DTTDMobileDataset(InstanceDataset):
+    """Object instances of a DTTD-Mobile split (real or synthetic frames), as samples.
+
+    Args:
+        root: dataset root (``data/``, ``objects/``, ``config/`` below it).
+        split_file: frame list, absolute or relative to ``root``
+            (e.g. ``"config/train_data_list.txt"``).
+        objects_file: ``objectids.csv``; default: next to the split file, else
+            ``root/config/objectids.csv``.
+        num_points: N sampled points per instance.
+        crop_size: S, side of the resized crop.
+        num_model_points: M model points in ``model_points``/``target`` (a fixed seeded
+            subset per class); ``eval_model_points`` keeps the full sets.
+        augment: colour jitter + shared random translation (training only).
+        min_valid_pixels: instances with fewer ``mask & depth > 0`` pixels are skipped at
+            index time (counted in ``skipped["too_few_valid_pixels"]``).
+        seed: seeds the model point subsets and the evaluation sampling.
+        symmetric_classes: override (0-based indices or names); DTTD-Mobile has none.
+        cache_crops: ``"none"``, ``"lazy"`` (fill an in-RAM crop cache on first use; ``True``)
+            or ``"preload"`` (decode every crop now, shared with forked workers).
+        index_cache: keep the instance index in ``root/.dttd_cache/`` keyed by the split
+            content and the index options (skipped silently if ``root`` is read-only).
+        index_workers: threads decoding labels and depth while indexing.
+        progress: show progress bars for large indexes and preloads.
+        translation_noise: half-width (metres) of the training translation augmentation.
+        color_jitter: brightness, contrast, saturation, hue of the training colour jitter.
+
+    Instances are the objects listed in a frame's meta ``objects`` that appear in its label.
+    ``depth_add`` is measured against ``_depth_clean.png`` where present (synthetic frames),
+    NaN otherwise. The meta ``distortion`` is ignored (the release's images are used as is).
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        split_file: str | os.PathLike,
+        *,
+        objects_file: str | os.PathLike | None = None,
+        num_points: int = 1000,
+        crop_size: int = 160,
+        num_model_points: int = 500,
+        augment: bool = False,
+        min_valid_pixels: int = 50,
+        seed: int = 0,
+        symmetric_classes: Sequence[int | str] | None = None,
+        cache_crops: bool | str = "none",
+        index_cache: bool = True,
+        index_workers: int = 2,
+        progress: bool = True,
+        translation_noise: float = 0.02,
+        color_jitter: Sequence[float] = (0.2, 0.2, 0.2, 0.05),
+    ) -> None:
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise DatasetError(f"{self.root}: DTTD-Mobile root is not a directory")
+        self._init_options(
+            num_points=num_points,
+            crop_size=crop_size,
+            num_model_points=num_model_points,
+            augment=augment,
+            min_valid_pixels=min_valid_pixels,
+            seed=seed,
+            cache_crops=cache_crops,
+            index_cache=index_cache,
+            index_workers=index_workers,
+            progress=progress,
+            translation_noise=translation_noise,
+            color_jitter=color_jitter,
+        )
+        split_path, self.frames = resolve_split(self.root, split_file)
+        self.objects_file = find_objects_file(
+            self.root, split_path, "objectids.csv", "config/objectids.csv", objects_file
+        )
+        ids = read_objectids(self.objects_file)
+        self.class_names = {i - 1: name for i, name in sorted(ids.items())}
+        self.num_classes = max(ids)
+        self.symmetric_classes = resolve_symmetric(symmetric_classes, (), self.class_names)
+        self.eval_model_points = {
+            c: torch.from_numpy(load_points_xyz(p))
+            for c, name in self.class_names.items()
+            if (p := self.root / "objects" / name / "points.xyz").is_file()
+        }
+        self._build(split_path, (self.objects_file,))
+
+    def _index_frame(self, position: int, frame: str) -> tuple[list[InstanceRecord], dict]:
+        paths = frame_paths(self.root, frame)
+        if not paths["meta"].is_file():
+            raise DatasetError(
+                f"{self.split_file}: line {position + 1} names frame {frame!r} but "
+                f"{paths['meta']} is missing"
+            )
+        meta = _read_meta(paths["meta"])
+        file_looks_complete(paths["color"])
+        label = read_image(paths["label"], channels=1)
+        if label.dtype not in (np.uint8, np.uint16):
+            raise DatasetError(f"{paths['label']}: expected uint16 object ids, got {label.dtype}")
+        depth = read_image(paths["depth"], dtype=np.uint16, channels=1)
+        if depth.shape != label.shape:
+            raise DatasetError(
+                f"{paths['depth']}: size {depth.shape} differs from the label's {label.shape}"
+            )
+        depth_m = depth.astype(np.float32) / MM
+        clean_m = None
+        if paths["depth_clean"].is_file():
+            clean_m = read_image(paths["depth_clean"], dtype=np.uint16, channels=1)
+            clean_m = clean_m.astype(np.float32) / MM
+        poses = meta["object_poses"]
+        listed = {int(i) for i in meta["objects"]}
+        records, skipped = [], {}
+        H, W = label.shape
+        for obj in label_ids(label):
+            if obj - 1 not in self.class_names:
+                raise DatasetError(
+                    f"{paths['label']}: object id {obj} is not in {self.objects_file}"
+                )
+            if str(obj) not in poses:
+                raise DatasetError(f"{paths['meta']}: no pose for labelled object {obj}")
+            if obj not in listed:
+                skipped["not_in_meta_objects"] = skipped.get("not_in_meta_objects", 0) + 1
+                continue
+            T = np.asarray(poses[str(obj)], dtype=np.float64)
+            if T.shape != (4, 4):
+                raise DatasetError(f"{paths['meta']}: pose of object {obj} is not 4x4")
+            R, t = T[:3, :3], T[:3, 3]
+            check_pose(R, t, f"{paths['meta']} (object {obj})")
+            tight = mask_bbox(label == obj)
+            box = crop_box(tight, H, W)
+            # every later test on the tight box only: the release's frames are 1920x1440
+            win = np.s_[tight[0] : tight[1], tight[2] : tight[3]]
+            mask, d_m = label[win] == obj, depth_m[win]
+            n_valid = int(np.count_nonzero(mask & (d_m > 0)))
+            if n_valid < max(1, self.min_valid_pixels):
+                skipped["too_few_valid_pixels"] = skipped.get("too_few_valid_pixels", 0) + 1
+                continue
+            check_depth_units(d_m, mask, float(t[2]), f"{paths['depth']} (object {obj})")
+            da = float("nan") if clean_m is None else depth_add(d_m, clean_m[win], mask)
+            records.append(
+                InstanceRecord(
+                    frame=frame,
+                    obj_id=obj - 1,
+                    R=R.tolist(),
+                    t=t.tolist(),
+                    K=meta["K"].tolist(),
+                    box=box,
+                    n_valid=n_valid,
+                    depth_add=da,
+                    extra={"label_id": obj},
+                )
+            )
+        return records, skipped
+
+    def _read_crop(self, rec: InstanceRecord) -> CropData:
+        paths = frame_paths(self.root, rec.frame)
+        rgb = read_image(paths["color"], dtype=np.uint8, channels=3)
+        label = read_image(paths["label"], channels=1)
+        depth = read_image(paths["depth"], dtype=np.uint16, channels=1)
+        if rgb.shape[:2] != label.shape or depth.shape != label.shape:
+            raise DatasetError(
+                f"{paths['color']}: colour {rgb.shape[:2]}, depth {depth.shape} and label "
+                f"{label.shape} sizes differ"
+            )
+        r0, r1, c0, c1 = rec.box
+        return CropData(
+            rgb=np.ascontiguousarray(rgb[r0:r1, c0:c1]),
+            depth_m=depth[r0:r1, c0:c1].astype(np.float32) / MM,
+            mask=label[r0:r1, c0:c1] == rec.extra["label_id"],
+            box=rec.box,
+        )

@@ -1,0 +1,322 @@
+"""``DTTDDataModule``: one LightningDataModule for the synthetic, DTTD-Mobile and YCB-Video data.
+
+``source="synthetic"`` generates a DTTD-Mobile-layout dataset on first use into
+``<data_dir>/synthetic-<config_hash>/`` (the hash of the generator config, so a changed config
+never reuses stale data; a complete dataset holds ``generator_config.json`` and is reused), then
+reads it with :class:`~dttd.data.dttd_mobile.DTTDMobileDataset`. The real sources read a
+release tree at ``root``; where a release has no validation list the validation set is a
+fixed-seed subset of the test frames (``val_size`` frames).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, Subset
+
+from dttd.data.dttd_mobile import DTTDMobileDataset
+from dttd.data.instances import DatasetError, InstanceDataset
+from dttd.data.ycb_video import YCBVideoDataset
+
+__all__ = [
+    "DEFAULT_SPLITS",
+    "ROOT_ENV_VARS",
+    "DTTDDataModule",
+    "frame_subset",
+    "synthetic_complete",
+]
+
+log = logging.getLogger(__name__)
+
+SOURCES = ("synthetic", "dttd_mobile", "ycb_video")
+# Split files per source, relative to the root; None = a subset of the test list.
+DEFAULT_SPLITS = {
+    "synthetic": {
+        "train": "config/train_data_list.txt",
+        "val": "config/val_data_list.txt",
+        "test": "config/test_data_list.txt",
+    },
+    "dttd_mobile": {
+        "train": "config/train_data_list.txt",
+        "val": None,
+        "test": "config/test_data_list.txt",
+    },
+    "ycb_video": {"train": "image_sets/train.txt", "val": None, "test": "image_sets/keyframe.txt"},
+}
+ROOT_ENV_VARS = {"dttd_mobile": "DTTD_MOBILE_ROOT", "ycb_video": "YCB_VIDEO_ROOT"}
+
+
+def synthetic_complete(root: Path) -> bool:
+    """True when ``root`` holds a completely generated synthetic dataset (the generator writes
+    ``generator_config.json`` with ``complete: false`` first and ``true`` at the end)."""
+    path = root / "generator_config.json"
+    try:
+        return bool(json.loads(path.read_text()).get("complete", False))
+    except (OSError, ValueError):
+        return False
+
+
+def frame_subset(dataset: InstanceDataset, num_frames: int, seed: int) -> Subset:
+    """The instances of ``num_frames`` frames of ``dataset`` drawn with a fixed seed (all
+    frames when it has fewer), in index order."""
+    frames = sorted(set(dataset.instance_frames()))
+    if num_frames < len(frames):
+        pick = np.random.default_rng(seed).choice(len(frames), size=num_frames, replace=False)
+        keep = {frames[i] for i in pick}
+    else:
+        keep = set(frames)
+    return Subset(dataset, [i for i, f in enumerate(dataset.instance_frames()) if f in keep])
+
+
+class DTTDDataModule(L.LightningDataModule):
+    """Train / val / test DataLoaders of object-instance samples.
+
+    Args:
+        source: ``"synthetic"``, ``"dttd_mobile"`` or ``"ycb_video"``.
+        root: dataset root for the real sources (required there); for ``synthetic`` an existing
+            generated tree to use as is (default: generated under ``data_dir``).
+        data_dir: where ``synthetic-<hash>/`` datasets are generated and cached.
+        synthetic: :class:`~dttd.data.synthetic.SyntheticConfig` fields (``synthetic`` only).
+        generator_workers: processes for the generator.
+        train_split, val_split, test_split: split files (absolute or relative to the root);
+            ``None`` = the source's default (:data:`DEFAULT_SPLITS`). A ``val_split`` of
+            ``None`` where the source has no validation list = ``val_size`` test frames.
+        val_size: number of test frames in that validation subset.
+        val_seed: seed of that subset.
+        batch_size: training batch size; ``eval_batch_size`` (default: the same) for val/test.
+        num_workers, pin_memory, persistent_workers: DataLoader options
+            (``persistent_workers`` only applies with ``num_workers > 0``).
+        num_points, crop_size, num_model_points, min_valid_pixels, seed: dataset options.
+        augment: training augmentation (never applied to val/test).
+        cache_crops: ``"none" | "lazy" | "preload"`` in-RAM crop cache of every dataset.
+        index_cache: keep the instance index in ``<root>/.dttd_cache/``.
+        mask_source: YCB-Video test masks, ``"gt"`` or ``"posecnn"`` (validation always uses
+            ground-truth masks).
+        symmetric_classes: override of the dataset's symmetric classes (indices or names).
+        drop_last: drop the last incomplete training batch.
+        progress: progress bars for generation, indexing, preloading.
+    """
+
+    def __init__(
+        self,
+        source: str = "synthetic",
+        *,
+        root: str | os.PathLike | None = None,
+        data_dir: str | os.PathLike = "data",
+        synthetic: Mapping | None = None,
+        generator_workers: int = 2,
+        train_split: str | None = None,
+        val_split: str | None = None,
+        test_split: str | None = None,
+        val_size: int = 100,
+        val_seed: int = 0,
+        batch_size: int = 16,
+        eval_batch_size: int | None = None,
+        num_workers: int = 0,
+        pin_memory: bool = False,
+        persistent_workers: bool = False,
+        num_points: int = 1000,
+        crop_size: int = 160,
+        num_model_points: int = 500,
+        min_valid_pixels: int = 50,
+        augment: bool = True,
+        cache_crops: bool | str = "none",
+        index_cache: bool = True,
+        mask_source: str = "gt",
+        symmetric_classes: Sequence[int | str] | None = None,
+        seed: int = 0,
+        drop_last: bool = False,
+        progress: bool = True,
+    ) -> None:
+        super().__init__()
+        if source not in SOURCES:
+            raise ValueError(f"data.source must be one of {SOURCES}, got {source!r}")
+        self.source = source
+        self.synthetic_config = dict(_to_container(synthetic) or {})
+        if source != "synthetic" and self.synthetic_config:
+            raise ValueError(f"data.synthetic is only used with source='synthetic', not {source!r}")
+        if mask_source not in ("gt", "posecnn"):
+            raise ValueError(f"data.mask_source must be 'gt' or 'posecnn', got {mask_source!r}")
+        if mask_source == "posecnn" and source != "ycb_video":
+            raise ValueError("data.mask_source='posecnn' needs source='ycb_video'")
+        self.data_dir = Path(data_dir)
+        self.root = Path(root) if root not in (None, "") else None
+        if source in ROOT_ENV_VARS and (self.root is None or not self.root.is_dir()):
+            raise DatasetError(
+                f"{source} root {self.root if self.root else '(not set)'} is not a directory: "
+                f"set data.root=/path/to/{source} on the command line or the environment "
+                f"variable {ROOT_ENV_VARS[source]}"
+            )
+        self.splits = {
+            "train": train_split or DEFAULT_SPLITS[source]["train"],
+            "val": val_split or DEFAULT_SPLITS[source]["val"],
+            "test": test_split or DEFAULT_SPLITS[source]["test"],
+        }
+        self.generator_workers = int(generator_workers)
+        self.val_size = int(val_size)
+        self.val_seed = int(val_seed)
+        self.batch_size = int(batch_size)
+        self.eval_batch_size = int(eval_batch_size or batch_size)
+        self.num_workers = int(num_workers)
+        self.pin_memory = bool(pin_memory)
+        self.persistent_workers = bool(persistent_workers) and self.num_workers > 0
+        self.mask_source = mask_source
+        self.drop_last = bool(drop_last)
+        self.progress = bool(progress)
+        self.augment = bool(augment)
+        self.dataset_options = {
+            "num_points": int(num_points),
+            "crop_size": int(crop_size),
+            "num_model_points": int(num_model_points),
+            "min_valid_pixels": int(min_valid_pixels),
+            "seed": int(seed),
+            "cache_crops": cache_crops,
+            "index_cache": bool(index_cache),
+            "progress": bool(progress),
+            "symmetric_classes": None if symmetric_classes is None else list(symmetric_classes),
+        }
+        self.train_dataset: Dataset | None = None
+        self.val_dataset: Dataset | None = None
+        self.test_dataset: Dataset | None = None
+        self._reference: InstanceDataset | None = None
+
+    # -- synthetic generation -------------------------------------------------------------------
+
+    def synthetic_root(self) -> Path:
+        """``<data_dir>/synthetic-<config_hash>`` (or ``root`` when given)."""
+        if self.root is not None:
+            return self.root
+        from dttd.data.synthetic import SyntheticConfig, config_hash
+
+        cfg = SyntheticConfig.from_dict(self.synthetic_config)
+        return self.data_dir / f"synthetic-{config_hash(cfg)}"
+
+    def prepare_data(self) -> None:
+        """Generate the synthetic dataset when it is not complete yet (rank 0 only)."""
+        if self.source != "synthetic":
+            return
+        root = self.synthetic_root()
+        if synthetic_complete(root):
+            log.info("reusing synthetic dataset %s", root)
+            return
+        if self.root is not None:
+            raise DatasetError(
+                f"{root}: data.root given for source=synthetic but it holds no generated "
+                "complete generated dataset (generator_config.json missing or not complete); unset data.root to generate one"
+            )
+        from dttd.data.synthetic import SyntheticConfig, generate_dataset
+
+        cfg = SyntheticConfig.from_dict(self.synthetic_config)
+        log.info("generating synthetic dataset into %s", root)
+        generate_dataset(root, cfg, workers=self.generator_workers, progress=self.progress)
+
+    # -- datasets -----------------------------------------------------------------------------
+
+    def _dataset_root(self) -> Path:
+        if self.source == "synthetic":
+            root = self.synthetic_root()
+            if not synthetic_complete(root):
+                raise DatasetError(f"{root}: synthetic dataset missing; call prepare_data() first")
+            return root
+        return self.root
+
+    def _make(self, split: str, *, augment: bool, mask_source: str = "gt") -> InstanceDataset:
+        root = self._dataset_root()
+        kwargs = dict(self.dataset_options, augment=augment)
+        if self.source == "ycb_video":
+            return YCBVideoDataset(root, split, mask_source=mask_source, **kwargs)
+        return DTTDMobileDataset(root, split, **kwargs)
+
+    def setup(self, stage: str | None = None) -> None:
+        """Build the datasets ``stage`` needs (``fit``, ``validate``, ``test``, ``predict`` or
+        ``None`` for all); each is built once."""
+        want_train = stage in (None, "fit")
+        want_val = stage in (None, "fit", "validate")
+        want_test = stage in (None, "test", "predict")
+        if want_train and self.train_dataset is None:
+            self.train_dataset = self._make(self.splits["train"], augment=self.augment)
+            self._reference = self._reference or self.train_dataset
+        if want_val and self.val_dataset is None:
+            if self.splits["val"] is not None:
+                self.val_dataset = self._make(self.splits["val"], augment=False)
+            else:
+                reuse = self.test_dataset is not None and self.mask_source == "gt"
+                full = (
+                    self.test_dataset if reuse else self._make(self.splits["test"], augment=False)
+                )
+                self.val_dataset = frame_subset(full, self.val_size, self.val_seed)
+                self._reference = self._reference or full
+        if want_test and self.test_dataset is None:
+            self.test_dataset = self._make(
+                self.splits["test"], augment=False, mask_source=self.mask_source
+            )
+        self._reference = self._reference or self.test_dataset or _base(self.val_dataset)
+
+    # -- class information (after setup) --------------------------------------------------------
+
+    def _ref(self) -> InstanceDataset:
+        if self._reference is None:
+            raise RuntimeError("DTTDDataModule: call setup() before reading class information")
+        return self._reference
+
+    @property
+    def class_names(self) -> dict[int, str]:
+        return self._ref().class_names
+
+    @property
+    def num_classes(self) -> int:
+        return self._ref().num_classes
+
+    @property
+    def symmetric_classes(self) -> list[int]:
+        return self._ref().symmetric_classes
+
+    @property
+    def eval_model_points(self) -> dict[int, torch.Tensor]:
+        return self._ref().eval_model_points
+
+    # -- loaders ------------------------------------------------------------------------------
+
+    def _loader(self, dataset: Dataset | None, *, train: bool) -> DataLoader:
+        if dataset is None:
+            raise RuntimeError("DTTDDataModule: dataset not built; call setup() with its stage")
+        return DataLoader(
+            dataset,
+            batch_size=self.batch_size if train else self.eval_batch_size,
+            shuffle=train,
+            drop_last=self.drop_last and train,
+            num_workers=self.num_workers,
+            pin_memory=self.pin_memory,
+            persistent_workers=self.persistent_workers,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.train_dataset, train=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(self.val_dataset, train=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader(self.test_dataset, train=False)
+
+
+def _base(dataset: Dataset | None) -> InstanceDataset | None:
+    while isinstance(dataset, Subset):
+        dataset = dataset.dataset
+    return dataset
+
+
+def _to_container(cfg):
+    """A plain dict from a Hydra ``DictConfig`` (or ``cfg`` itself)."""
+    try:
+        from omegaconf import DictConfig, OmegaConf
+    except ImportError:  # pragma: no cover - omegaconf is a dependency
+        return cfg
+    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg

@@ -1,0 +1,267 @@
+"""Synthetic dataset generation in the DTTD-Mobile layout: config, hashing, parallel frames.
+
+``generate_dataset(root, cfg)`` writes (through ``dttd.data.dttd_mobile``'s writer)::
+
+    root/data/synthetic_{train,val,test}/data/<00000>_{color.jpg,depth.png,label.png,meta.json,
+                                                       depth_clean.png,confidence.png}
+    root/objects/<name>/points.xyz, textured.ply
+    root/config/{train,val,test}_data_list.txt, objectids.csv
+    root/generator_config.json     the full config, its hash, the generator version
+
+Every frame is seeded from ``(seed, split, index)`` alone, so the bytes written do not depend on
+the worker count or on the other splits' sizes. Re-running skips frames whose meta file exists
+(the writer renames it into place last), so an interrupted run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import multiprocessing as mp
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dttd.data.dttd_mobile import (
+    frame_is_complete,
+    frame_paths,
+    write_frame,
+    write_object_points,
+    write_objectids,
+    write_split,
+)
+
+from .lidar_noise import LidarNoiseConfig, apply_lidar_noise
+from .objects import OBJECTS, build_object_mesh, sample_cad_points
+from .render import IPHONE_FOCAL_RATIO, camera_intrinsics, render_scene, sample_scene
+
+__all__ = [
+    "GENERATOR_VERSION",
+    "SPLITS",
+    "SyntheticConfig",
+    "config_hash",
+    "dataset_is_complete",
+    "frame_id",
+    "frame_ids",
+    "generate_dataset",
+    "generate_frame",
+]
+
+GENERATOR_VERSION = "1.0"
+SPLITS = ("train", "val", "test")
+
+
+@dataclass
+class SyntheticConfig:
+    """Everything that determines a synthetic dataset (sizes in pixels, lengths in metres)."""
+
+    num_train_frames: int = 1500
+    num_val_frames: int = 150
+    num_test_frames: int = 120
+    width: int = 320
+    height: int = 240
+    objects_per_frame: tuple[int, int] = (3, 6)  # (min, max) distinct objects per frame
+    object_ids: tuple[int, ...] = tuple(sorted(OBJECTS))
+    seed: int = 0
+    num_cad_points: int = 2600  # points.xyz size (the releases have ~2,600 per object)
+    table_probability: float = 0.6  # otherwise objects float in front of the room's walls
+    focal_ratio: float = IPHONE_FOCAL_RATIO  # fx = fy = focal_ratio * width
+    image_noise_std: float = 3.0  # RGB sensor noise, 0..255 scale
+    blur_probability: float = 0.3
+    jpeg_quality: int = 95
+    # Objects covering less of the image are left out of the meta and their label pixels set to
+    # 0, so label and meta always agree; 0 lists every object with at least one pixel.
+    min_visible_fraction: float = 0.0
+    lidar: LidarNoiseConfig = field(default_factory=LidarNoiseConfig)
+
+    def __post_init__(self) -> None:
+        self.objects_per_frame = tuple(int(x) for x in self.objects_per_frame)
+        self.object_ids = tuple(int(x) for x in self.object_ids)
+        if isinstance(self.lidar, dict):
+            self.lidar = _from_dict(LidarNoiseConfig, self.lidar, "lidar")
+        lo, hi = self.objects_per_frame if len(self.objects_per_frame) == 2 else (0, -1)
+        if not 1 <= lo <= hi:
+            raise ValueError(f"objects_per_frame must be (min, max) with 1 <= min <= max, got "
+                             f"{self.objects_per_frame}")  # fmt: skip
+        unknown = sorted(set(self.object_ids) - set(OBJECTS))
+        if unknown or not self.object_ids:
+            raise ValueError(f"object_ids: unknown ids {unknown}; known {sorted(OBJECTS)}")
+        if min(self.width, self.height) < 8:
+            raise ValueError(f"image size {self.width}x{self.height} is too small")
+        if min(self.num_train_frames, self.num_val_frames, self.num_test_frames) < 0:
+            raise ValueError("frame counts must be >= 0")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SyntheticConfig:
+        """Build from a plain (e.g. Hydra/OmegaConf-converted) dict; unknown keys raise."""
+        return _from_dict(cls, dict(d), "SyntheticConfig")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (tuples as lists) that ``from_dict`` reads back."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    def num_frames(self, split: str) -> int:
+        return {"train": self.num_train_frames, "val": self.num_val_frames,
+                "test": self.num_test_frames}[split]  # fmt: skip
+
+
+def _from_dict(cls, d: dict, where: str):
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown}; valid keys are {sorted(names)}")
+    return cls(**d)
+
+
+def config_hash(cfg: SyntheticConfig) -> str:
+    """Stable 16-hex-digit digest of the config and the generator version."""
+    blob = json.dumps({"config": cfg.to_dict(), "version": GENERATOR_VERSION}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def frame_id(split: str, index: int) -> str:
+    """Frame id of frame ``index`` of ``split``, e.g. ``synthetic_test/data/00000``."""
+    return f"synthetic_{split}/data/{index:05d}"
+
+
+def frame_ids(cfg: SyntheticConfig, split: str) -> list[str]:
+    """Frame ids of ``split`` in order."""
+    return [frame_id(split, i) for i in range(cfg.num_frames(split))]
+
+
+def generate_frame(root: str | os.PathLike, cfg: SyntheticConfig, split: str, index: int) -> int:
+    """Render, degrade and write one frame; returns the number of objects listed in its meta."""
+    rng = np.random.default_rng([cfg.seed, SPLITS.index(split), index])
+    size = (cfg.width, cfg.height)
+    K = camera_intrinsics(cfg.width, cfg.height, cfg.focal_ratio)
+    scene = sample_scene(rng, K, size, list(cfg.object_ids), cfg.objects_per_frame,
+                         cfg.table_probability)  # fmt: skip
+    r = render_scene(scene, K, size, rng, cfg.image_noise_std, cfg.blur_probability)
+    noisy = apply_lidar_noise(r.depth, cfg.lidar, rng, albedo=r.albedo,
+                              cos_incidence=r.cos_incidence)  # fmt: skip
+    min_pixels = cfg.min_visible_fraction * cfg.width * cfg.height
+    ids, counts = np.unique(r.label[r.label > 0], return_counts=True)
+    visible = {int(i) for i, c in zip(ids, counts) if c >= max(min_pixels, 1)}
+    poses = {i: T for i, T in scene.poses.items() if i in visible}
+    label = np.where(np.isin(r.label, sorted(visible)), r.label, 0).astype(np.uint16)
+    write_frame(
+        root, frame_id(split, index),
+        rgb=r.rgb, depth_m=noisy.depth, label=label, poses=poses, intrinsic=K,
+        depth_clean_m=r.depth, confidence=noisy.confidence, jpeg_quality=cfg.jpeg_quality,
+    )  # fmt: skip
+    return len(poses)
+
+
+def _write_objects(root: Path, cfg: SyntheticConfig) -> None:
+    for obj_id in cfg.object_ids:
+        name = OBJECTS[obj_id].name
+        write_object_points(root, name, sample_cad_points(obj_id, cfg.num_cad_points))
+        mesh_path = root / "objects" / name / "textured.ply"
+        tmp = mesh_path.with_name("textured.tmp.ply")
+        build_object_mesh(obj_id).export(tmp)
+        os.replace(tmp, mesh_path)
+    write_objectids(root, {i: OBJECTS[i].name for i in cfg.object_ids})
+
+
+def _remove_partial_files(root: Path, frames: list[str]) -> None:
+    """Delete leftovers of interrupted writes (temporary files) of incomplete frames."""
+    for frame in frames:
+        if frame_is_complete(root, frame):
+            continue
+        for path in frame_paths(root, frame).values():
+            for tmp in path.parent.glob(path.name + ".tmp*"):
+                tmp.unlink()
+
+
+def dataset_is_complete(root: str | os.PathLike, cfg: SyntheticConfig) -> bool:
+    """True when ``root`` holds the finished dataset of ``cfg`` (same config hash, every frame,
+    object and split file present): ``generate_dataset`` then returns without writing."""
+    root = Path(root)
+    info_path = root / "generator_config.json"
+    if not info_path.is_file():
+        return False
+    info = json.loads(info_path.read_text())
+    if not info.get("complete") or info.get("config_hash") != config_hash(cfg):
+        return False
+    objects_ok = all((root / "objects" / OBJECTS[i].name / "points.xyz").is_file()
+                     for i in cfg.object_ids)  # fmt: skip
+    splits_ok = all((root / "config" / f"{s}_data_list.txt").is_file() for s in SPLITS)
+    return (
+        objects_ok
+        and splits_ok
+        and all(frame_is_complete(root, f) for s in SPLITS for f in frame_ids(cfg, s))
+    )
+
+
+def _check_root(root: Path, digest: str) -> None:
+    path = root / "generator_config.json"
+    if path.is_file():
+        old = json.loads(path.read_text()).get("config_hash")
+        if old != digest:
+            raise ValueError(
+                f"{path}: this root holds a synthetic dataset with config hash {old}, not "
+                f"{digest}; use another root or delete it to regenerate"
+            )
+
+
+def _write_generator_config(root: Path, cfg: SyntheticConfig, complete: bool) -> None:
+    info = {"generator_version": GENERATOR_VERSION, "config_hash": config_hash(cfg),
+            "complete": complete, "config": cfg.to_dict()}  # fmt: skip
+    path = root / "generator_config.json"
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(info, indent=1, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def _worker(args: tuple) -> int:
+    root, cfg, split, index = args
+    return generate_frame(root, cfg, split, index)
+
+
+def generate_dataset(
+    root: str | os.PathLike, cfg: SyntheticConfig, *, workers: int = 2, progress: bool = True
+) -> Path:
+    """Generate (or finish generating) the dataset ``cfg`` under ``root``; returns ``root``.
+
+    Raises ``ValueError`` when ``root`` already holds a dataset of another config.
+    """
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    digest = config_hash(cfg)
+    _check_root(root, digest)
+    if dataset_is_complete(root, cfg):
+        return root
+    _write_generator_config(root, cfg, complete=False)
+    _write_objects(root, cfg)
+    todo = []
+    for split in SPLITS:
+        frames = frame_ids(cfg, split)
+        _remove_partial_files(root, frames)
+        todo += [(str(root), cfg, split, i) for i, f in enumerate(frames)
+                 if not frame_is_complete(root, f)]  # fmt: skip
+    bar = _progress(len(todo), progress)
+    if workers <= 1 or len(todo) <= 1:
+        for job in todo:
+            _worker(job)
+            bar.update(1)
+    else:
+        # fork: workers inherit the imported modules (fast start); every frame seeds itself.
+        method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+        with mp.get_context(method).Pool(workers) as pool:
+            for _ in pool.imap_unordered(_worker, todo, chunksize=4):
+                bar.update(1)
+    bar.close()
+    for split in SPLITS:
+        write_split(root, split, frame_ids(cfg, split))
+    _write_generator_config(root, cfg, complete=True)
+    return root
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="synthetic frames", unit="frame", disable=not enabled)

@@ -1,0 +1,344 @@
+"""YCB-Video reader: ``YCBVideoDataset`` over object instances (DESIGN.md section 2).
+
+Layout (``root`` is the dataset root)::
+
+    root/data/NNNN/NNNNNN-color.png   RGB
+    root/data/NNNN/NNNNNN-depth.png   uint16, metres = value / factor_depth
+    root/data/NNNN/NNNNNN-label.png   uint8, 1-based class index, 0 = background
+    root/data/NNNN/NNNNNN-meta.mat    poses 3x4xK, cls_indexes Kx1 (1-based), factor_depth,
+                                      intrinsic_matrix 3x3, ...
+    root/data_syn/NNNNNN-*            synthetic frames (same files)
+    root/models/<name>/points.xyz     metres, object frame (~2,600 points)
+    root/image_sets/classes.txt       one class name per line (1-based)
+    root/image_sets/keyframe.txt      test keyframes, e.g. "0048/000001"
+    root/results_PoseCNN_RSS2018/NNNNNN.mat   PoseCNN segmentation, by keyframe order
+
+Split lines may carry the ``data/`` prefix (DenseFusion-style lists, which also list
+``data_syn/`` frames) or not (the release's image sets); frame ids are normalised to the
+prefixed form, e.g. ``"data/0048/000001"``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import scipy.io
+import torch
+
+from dttd.data.instances import (
+    CropData,
+    DatasetError,
+    InstanceDataset,
+    InstanceRecord,
+    check_depth_units,
+    check_pose,
+    crop_box,
+    file_looks_complete,
+    find_objects_file,
+    label_ids,
+    load_points_xyz,
+    mask_bbox,
+    read_image,
+    resolve_split,
+    resolve_symmetric,
+)
+
+__all__ = [
+    "YCB_CAMERAS",
+    "YCB_SYMMETRIC",
+    "YCBVideoDataset",
+    "camera_for_frame",
+    "normalize_frame",
+    "read_classes",
+]
+
+log = logging.getLogger(__name__)
+
+YCB_SYMMETRIC = (
+    "024_bowl",
+    "036_wood_block",
+    "051_large_clamp",
+    "052_extra_large_clamp",
+    "061_foam_brick",
+)
+# The two cameras of the release (DESIGN.md): videos < 60 and data_syn, videos >= 60.
+YCB_CAMERAS = {
+    1: np.array([[1066.778, 0, 312.9869], [0, 1067.487, 241.3109], [0, 0, 1]]),
+    2: np.array([[1077.836, 0, 323.7872], [0, 1078.189, 279.6921], [0, 0, 1]]),
+}
+POSECNN_DIR = "results_PoseCNN_RSS2018"
+
+
+def read_classes(path: str | os.PathLike) -> dict[int, str]:
+    """0-based class index -> name from ``classes.txt`` (trailing newline optional)."""
+    path = Path(path)
+    try:
+        names = [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
+    except OSError as e:
+        raise DatasetError(f"{path}: cannot read the classes list ({e})") from None
+    if not names:
+        raise DatasetError(f"{path}: classes list is empty")
+    return dict(enumerate(names))
+
+
+def normalize_frame(line: str) -> str:
+    """``"0048/000001"`` or ``"data/0048/000001"`` -> ``"data/0048/000001"``; ``data_syn/`` kept."""
+    line = line.strip().strip("/")
+    if line.startswith(("data/", "data_syn/")):
+        return line
+    return f"data/{line}"
+
+
+def camera_for_frame(frame: str) -> int:
+    """1 for videos < 60 and ``data_syn`` frames, 2 for videos >= 60 (normalised frame id)."""
+    parts = frame.split("/")
+    if parts[0] == "data_syn":
+        return 1
+    try:
+        return 1 if int(parts[1]) < 60 else 2
+    except (IndexError, ValueError):
+        raise DatasetError(
+            f"frame id {frame!r} is not 'data/NNNN/NNNNNN' or 'data_syn/NNNNNN'"
+        ) from None
+
+
+def _loadmat(path: Path, what: str) -> dict:
+    if not path.is_file():
+        raise DatasetError(f"{path}: {what} is missing")
+    try:
+        return scipy.io.loadmat(path)
+    except Exception as e:  # scipy raises several types for a damaged file
+        raise DatasetError(
+            f"{path}: unreadable or truncated {what} ({type(e).__name__}: {e})"
+        ) from None
+
+
+class YCBVideoDataset(InstanceDataset):
+    """Object instances of a YCB-Video split, as samples.
+
+    Args:
+        root: dataset root (``data/``, ``data_syn/``, ``models/``, ``image_sets/`` below it).
+        split_file: frame list, absolute or relative to ``root`` (e.g.
+            ``"image_sets/keyframe.txt"``), lines with or without the ``data/`` prefix.
+        objects_file: ``classes.txt``; default: next to the split file, else
+            ``root/image_sets/classes.txt``.
+        mask_source: ``"gt"`` (the label images) or ``"posecnn"`` (segmentation results in
+            ``posecnn_dir``, ``NNNNNN.mat`` = line NNNNNN of the split file, so the split must
+            be the keyframe list in its release order). With PoseCNN masks every ground-truth
+            object of the meta file is an instance; one without a segmentation (or without any
+            valid depth under it) is kept as a ``valid=False`` sample, never dropped.
+        posecnn_dir: default ``root/results_PoseCNN_RSS2018``.
+        intrinsics_tolerance: relative deviation of the meta ``intrinsic_matrix`` from the
+            documented camera of the video above which a warning is logged.
+        symmetric_classes: override (0-based indices or names); default :data:`YCB_SYMMETRIC`.
+
+    The other options are those of :class:`~dttd.data.dttd_mobile.DTTDMobileDataset`.
+    ``depth_add`` is NaN (YCB-Video has no reference depth).
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        split_file: str | os.PathLike,
+        *,
+        objects_file: str | os.PathLike | None = None,
+        mask_source: str = "gt",
+        posecnn_dir: str | os.PathLike | None = None,
+        num_points: int = 1000,
+        crop_size: int = 160,
+        num_model_points: int = 500,
+        augment: bool = False,
+        min_valid_pixels: int = 50,
+        seed: int = 0,
+        symmetric_classes: Sequence[int | str] | None = None,
+        cache_crops: bool | str = "none",
+        index_cache: bool = True,
+        index_workers: int = 2,
+        progress: bool = True,
+        translation_noise: float = 0.02,
+        color_jitter: Sequence[float] = (0.2, 0.2, 0.2, 0.05),
+        intrinsics_tolerance: float = 0.02,
+    ) -> None:
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise DatasetError(f"{self.root}: YCB-Video root is not a directory")
+        if mask_source not in ("gt", "posecnn"):
+            raise ValueError(f"mask_source must be 'gt' or 'posecnn', got {mask_source!r}")
+        self._init_options(
+            num_points=num_points,
+            crop_size=crop_size,
+            num_model_points=num_model_points,
+            augment=augment,
+            min_valid_pixels=min_valid_pixels,
+            seed=seed,
+            cache_crops=cache_crops,
+            index_cache=index_cache,
+            index_workers=index_workers,
+            progress=progress,
+            translation_noise=translation_noise,
+            color_jitter=color_jitter,
+        )
+        self.mask_source = mask_source
+        self.intrinsics_tolerance = float(intrinsics_tolerance)
+        self.intrinsics_mismatch = 0
+        split_path, lines = resolve_split(self.root, split_file)
+        self.frames = [normalize_frame(ln) for ln in lines]
+        self.posecnn_dir = None
+        if mask_source == "posecnn":
+            d = Path(posecnn_dir) if posecnn_dir is not None else self.root / POSECNN_DIR
+            self.posecnn_dir = d if d.is_absolute() else self.root / d
+            if not self.posecnn_dir.is_dir():
+                raise DatasetError(f"{self.posecnn_dir}: PoseCNN results directory is missing")
+        self.objects_file = find_objects_file(
+            self.root, split_path, "classes.txt", "image_sets/classes.txt", objects_file
+        )
+        self.class_names = read_classes(self.objects_file)
+        self.num_classes = len(self.class_names)
+        self.symmetric_classes = resolve_symmetric(
+            symmetric_classes, YCB_SYMMETRIC, self.class_names
+        )
+        self.eval_model_points = {
+            c: torch.from_numpy(load_points_xyz(p))
+            for c, name in self.class_names.items()
+            if (p := self.root / "models" / name / "points.xyz").is_file()
+        }
+        self._build(split_path, (self.objects_file,))
+        if self.intrinsics_mismatch:
+            log.warning(
+                "%s: %d frames have meta intrinsics that differ from the documented camera "
+                "by more than %.0f%%; the meta values are used",
+                split_path,
+                self.intrinsics_mismatch,
+                100 * self.intrinsics_tolerance,
+            )
+
+    def _index_key_parts(self) -> dict:
+        return {
+            "min_valid_pixels": self.min_valid_pixels,
+            "mask_source": self.mask_source,
+            "posecnn_dir": str(self.posecnn_dir),
+        }
+
+    def _paths(self, frame: str) -> dict[str, Path]:
+        base = self.root / frame
+        return {k: Path(f"{base}-{k}.{ext}") for k, ext in
+                (("color", "png"), ("depth", "png"), ("label", "png"), ("meta", "mat"))}  # fmt: skip
+
+    def _intrinsics(self, meta: dict, frame: str, path: Path) -> np.ndarray:
+        documented = YCB_CAMERAS[camera_for_frame(frame)]
+        if "intrinsic_matrix" not in meta:
+            return documented
+        K = np.asarray(meta["intrinsic_matrix"], dtype=np.float64)
+        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise DatasetError(f"{path}: 'intrinsic_matrix' is not a valid 3x3 camera matrix")
+        dev = np.abs(K[:2, :3] - documented[:2, :3]).max() / documented[0, 0]
+        if dev > self.intrinsics_tolerance:
+            self.intrinsics_mismatch += 1
+        return K
+
+    def _index_frame(self, position: int, frame: str) -> tuple[list[InstanceRecord], dict]:
+        paths = self._paths(frame)
+        if not paths["meta"].is_file():
+            raise DatasetError(
+                f"{self.split_file}: line {position + 1} names frame {frame!r} but "
+                f"{paths['meta']} is missing"
+            )
+        meta = _loadmat(paths["meta"], "meta file")
+        for key in ("poses", "cls_indexes", "factor_depth"):
+            if key not in meta:
+                raise DatasetError(f"{paths['meta']}: meta has no '{key}'")
+        cls = np.asarray(meta["cls_indexes"]).astype(np.int64).ravel()
+        poses = np.asarray(meta["poses"], dtype=np.float64)
+        if poses.ndim == 2:
+            poses = poses[:, :, None]
+        if poses.shape[:2] != (3, 4) or poses.shape[2] != cls.size:
+            raise DatasetError(
+                f"{paths['meta']}: 'poses' has shape {poses.shape}, expected 3x4x{cls.size} "
+                "(one pose per cls_indexes entry)"
+            )
+        factor = float(np.asarray(meta["factor_depth"]).ravel()[0])
+        if not factor > 0:
+            raise DatasetError(f"{paths['meta']}: factor_depth must be > 0, got {factor}")
+        K = self._intrinsics(meta, frame, paths["meta"])
+        file_looks_complete(paths["color"])
+        label = read_image(paths["label"], channels=1)
+        depth = read_image(paths["depth"], dtype=np.uint16, channels=1)
+        if depth.shape != label.shape:
+            raise DatasetError(
+                f"{paths['depth']}: size {depth.shape} differs from the label's {label.shape}"
+            )
+        depth_m = depth.astype(np.float32) / factor
+        in_label = set(label_ids(label))
+        unknown = sorted(in_label - {int(c) for c in cls})
+        if unknown:
+            raise DatasetError(f"{paths['meta']}: no pose for labelled object(s) {unknown}")
+        seg = None
+        if self.mask_source == "posecnn":
+            seg_path = self.posecnn_dir / f"{position:06d}.mat"
+            seg = _loadmat(seg_path, "PoseCNN result")
+            if "labels" not in seg or "rois" not in seg:
+                raise DatasetError(f"{seg_path}: PoseCNN result needs 'labels' and 'rois'")
+            seg_labels = np.asarray(seg["labels"])
+            if seg_labels.shape != label.shape:
+                raise DatasetError(f"{seg_path}: labels {seg_labels.shape} != image {label.shape}")
+            rois = np.asarray(seg["rois"]).reshape(-1, np.asarray(seg["rois"]).shape[-1])
+            detected = {int(c) for c in rois[:, 1]} if rois.size else set()
+        records, skipped = [], {}
+        H, W = label.shape
+        for k, c in enumerate(int(c) for c in cls):
+            if c - 1 not in self.class_names:
+                raise DatasetError(f"{paths['meta']}: class {c} is not in {self.objects_file}")
+            R, t = poses[:, :3, k], poses[:, 3, k]
+            check_pose(R, t, f"{paths['meta']} (class {c})")
+            gt_mask = label == c
+            if gt_mask.any():
+                check_depth_units(depth_m, gt_mask, float(t[2]), f"{paths['depth']} (class {c})")
+            common = {"frame": frame, "obj_id": c - 1, "R": R.tolist(), "t": t.tolist(),
+                      "K": K.tolist(), "extra": {"label_id": c, "factor_depth": factor}}  # fmt: skip
+            if seg is None:
+                if c not in in_label:
+                    skipped["not_visible"] = skipped.get("not_visible", 0) + 1
+                    continue
+                n_valid = int(np.count_nonzero(gt_mask & (depth > 0)))
+                if n_valid < max(1, self.min_valid_pixels):
+                    skipped["too_few_valid_pixels"] = skipped.get("too_few_valid_pixels", 0) + 1
+                    continue
+                box = crop_box(mask_bbox(gt_mask), H, W)
+                records.append(InstanceRecord(box=box, n_valid=n_valid, **common))
+                continue
+            mask = seg_labels == c
+            n_valid = int(np.count_nonzero(mask & (depth > 0))) if c in detected else 0
+            if n_valid == 0:  # lost detection: a failure, kept in the test set
+                records.append(InstanceRecord(box=(0, 0, 0, 0), n_valid=0, valid=False, **common))
+                continue
+            box = crop_box(mask_bbox(mask), H, W)
+            records.append(
+                InstanceRecord(box=box, n_valid=n_valid, mask_source=str(seg_path), **common)
+            )
+        return records, skipped
+
+    def _read_crop(self, rec: InstanceRecord) -> CropData:
+        paths = self._paths(rec.frame)
+        rgb = read_image(paths["color"], dtype=np.uint8, channels=3)
+        depth = read_image(paths["depth"], dtype=np.uint16, channels=1)
+        if rec.mask_source:
+            mask_full = np.asarray(_loadmat(Path(rec.mask_source), "PoseCNN result")["labels"])
+        else:
+            mask_full = read_image(paths["label"], channels=1)
+        if rgb.shape[:2] != depth.shape or mask_full.shape != depth.shape:
+            raise DatasetError(
+                f"{paths['color']}: colour {rgb.shape[:2]}, depth {depth.shape} and mask "
+                f"{mask_full.shape} sizes differ"
+            )
+        factor = rec.extra["factor_depth"]
+        r0, r1, c0, c1 = rec.box
+        return CropData(
+            rgb=np.ascontiguousarray(rgb[r0:r1, c0:c1]),
+            depth_m=depth[r0:r1, c0:c1].astype(np.float32) / factor,
+            mask=mask_full[r0:r1, c0:c1] == rec.extra["label_id"],
+            box=rec.box,
+        )

@@ -1,0 +1,93 @@
+"""Accuracy-threshold curves (the YCB-Video figure): percentage of instances with distance below
+a threshold, for thresholds from 0 to 10 cm.
+
+Drawn on a bare ``matplotlib.figure.Figure`` with the Agg canvas: no pyplot state and no display,
+so it works in workers, tests and CI; ``fig.savefig(...)`` writes the file.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from dttd.metrics.functional import accuracy_curve, auc
+
+__all__ = ["plot_accuracy_curves"]
+
+_LABELS = {"add": "ADD", "adds": "ADD-S", "add_s": "ADD(S)"}
+
+
+def plot_accuracy_curves(
+    distances: Mapping[str, torch.Tensor],
+    obj_id: torch.Tensor | None = None,
+    class_names: Mapping[int, str] | None = None,
+    max_threshold: float = 0.1,
+    num: int = 201,
+    ax=None,
+):
+    """Plot accuracy-threshold curves, labelled with their AUC.
+
+    Args:
+        distances: ``{"add": (n,), "adds": (n,), ...}`` per-instance distances, metres (non-finite
+            = failure).
+        obj_id: ``(n,)`` class indices; with ``class_names``, one thin curve per object and
+            distance is drawn as well as the pooled one.
+        class_names: ``{class index: name}``; None draws only the pooled curves.
+        max_threshold: the x range and AUC upper end, metres.
+        num: number of thresholds per curve.
+        ax: an existing axes to draw on (its figure is returned), or None for a new figure.
+    Returns:
+        ``(fig, ax)``.
+    """
+    per_object = class_names is not None and obj_id is not None
+    if ax is None:
+        num_objects = len(set(torch.as_tensor(obj_id).reshape(-1).tolist())) if per_object else 0
+        # room for one legend line per curve beside the axes
+        height = max(4.8, 0.16 * len(distances) * (1 + num_objects) + 0.8)
+        fig = Figure(figsize=(10.0, height) if per_object else (6.4, 4.8))
+        FigureCanvasAgg(fig)
+        ax = fig.add_subplot(1, 1, 1)
+    else:
+        fig = ax.figure
+    linestyles = ["-", "--", ":", "-."]
+    for i, (name, values) in enumerate(distances.items()):
+        label = _LABELS.get(name, name)
+        style = linestyles[i % len(linestyles)]
+        x, y = accuracy_curve(values, max_threshold, num)
+        ax.plot(
+            x.numpy() * 100.0,
+            y.numpy(),
+            linestyle=style,
+            linewidth=2.2,
+            color="black",
+            label=f"{label}, all (AUC {auc(values, max_threshold):.2f})",
+        )
+        if per_object:
+            obj = torch.as_tensor(obj_id).reshape(-1)
+            values = torch.as_tensor(values).reshape(-1)
+            for k in sorted(set(obj.tolist())):
+                mask = obj == k
+                x, y = accuracy_curve(values[mask], max_threshold, num)
+                ax.plot(
+                    x.numpy() * 100.0,
+                    y.numpy(),
+                    linestyle=style,
+                    linewidth=0.9,
+                    alpha=0.8,
+                    label=f"{label}, {class_names.get(k, str(k))} "
+                    f"({auc(values[mask], max_threshold):.1f})",
+                )
+    ax.set_xlim(0.0, max_threshold * 100.0)
+    ax.set_ylim(0.0, 100.0)
+    ax.set_xlabel("threshold (cm)")
+    ax.set_ylabel("accuracy (%)")
+    ax.grid(True, alpha=0.3)
+    if per_object:
+        ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize="x-small")
+        fig.subplots_adjust(right=0.66)
+    else:
+        ax.legend(loc="lower right", fontsize="small")
+    return fig, ax

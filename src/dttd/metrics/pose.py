@@ -1,0 +1,288 @@
+"""``PoseMetrics``: the YCB-Video / DTTD-Mobile evaluation as a torchmetrics ``Metric``.
+
+``update`` computes ADD, ADD-S and ADD(S) of every instance right away (grouped by class, since
+each class has its own model point set) and keeps the per-instance distances in ``cat`` states, so
+the result is exact under DDP: ``compute`` sees every instance of every rank, and the AUCs are
+computed once over the pooled instances (the "all objects" figure of the tables), not averaged
+over batches or ranks. Every summary is invariant to the order of the instances.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import torch
+from torchmetrics import Metric
+from torchmetrics.utilities import dim_zero_cat
+
+from dttd.metrics.functional import DEFAULT_CHUNK_SIZE, add, adds, auc, rate
+
+__all__ = ["DISTANCES", "PoseMetrics", "flatten_metrics"]
+
+# The three per-instance distances, in the order of the result keys.
+DISTANCES = ("add", "adds", "add_s")
+
+
+def _threshold_key(threshold_m: float) -> str:
+    """0.01 -> "1cm", 0.005 -> "0.5cm"."""
+    cm = round(threshold_m * 100.0, 6)
+    return f"{cm:g}cm"
+
+
+def _mean_sorted(values: torch.Tensor) -> float:
+    """Mean of the finite values (NaN if none), summed in sorted order so that the result does
+    not depend on the order of the instances (identical with and without DDP)."""
+    finite = values[values.isfinite()]
+    if finite.numel() == 0:
+        return math.nan
+    return float(torch.sort(finite).values.sum() / finite.numel())
+
+
+class PoseMetrics(Metric):
+    """ADD, ADD-S and ADD(S) AUCs and threshold rates, pooled, per object and averaged over objects.
+
+    Args:
+        model_points: ``{class index (0-based): (M_k, 3) points}``, the full evaluation point set of
+            each class (object frame, metres); ``M_k`` may differ between classes.
+        symmetric_classes: class indices whose ADD(S) is ADD-S.
+        class_names: ``{class index: name}`` for the ``per_object`` keys (default: the index).
+        thresholds: thresholds of the rate columns, metres (default 1 cm and 2 cm).
+        strict: rates count ``d < threshold`` (True, the usual "< 2 cm") or ``d <= threshold``.
+        max_threshold: upper end of the AUC, metres (0.1 in the YCB-Video protocol).
+        adds_backend, chunk_size: passed to :func:`dttd.metrics.functional.adds`.
+
+    Distances are computed and stored in float64. Instances with ``valid=False`` (lost detections)
+    or a non-finite predicted pose get infinite distances: they are failures, kept in every count.
+    """
+
+    is_differentiable = False
+    higher_is_better = True
+    full_state_update = False
+
+    def __init__(
+        self,
+        model_points: Mapping[int, torch.Tensor],
+        symmetric_classes: Sequence[int] = (),
+        class_names: Mapping[int, str] | None = None,
+        thresholds: Sequence[float] = (0.01, 0.02),
+        strict: bool = True,
+        max_threshold: float = 0.1,
+        adds_backend: str = "auto",
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        **kwargs,
+    ) -> None:
+        super().__init__(**kwargs)
+        if not model_points:
+            raise ValueError("model_points is empty: give the eval point set of every class")
+        self.class_indices = sorted(int(k) for k in model_points)
+        for k in self.class_indices:
+            pts = torch.as_tensor(model_points[k])
+            if pts.ndim != 2 or pts.shape[-1] != 3 or pts.shape[0] == 0:
+                raise ValueError(
+                    f"model_points[{k}] must be (M, 3) with M > 0, got {tuple(pts.shape)}"
+                )
+            self.register_buffer(f"_points_{k}", pts.to(torch.float64), persistent=False)
+        unknown = set(map(int, symmetric_classes)) - set(self.class_indices)
+        if unknown:
+            raise ValueError(f"symmetric_classes {sorted(unknown)} have no model points")
+        self.symmetric_classes = sorted(set(map(int, symmetric_classes)))
+        self.class_names = {k: str(k) for k in self.class_indices}
+        self.class_names.update({int(k): str(v) for k, v in (class_names or {}).items()})
+        self.thresholds = tuple(float(t) for t in thresholds)
+        self.strict = strict
+        self.max_threshold = float(max_threshold)
+        self.adds_backend = adds_backend
+        self.chunk_size = chunk_size
+        for name in ("obj_id", *DISTANCES, "depth_add"):
+            self.add_state(name, default=[], dist_reduce_fx="cat")
+        # Every state is float64 (obj_id too: exact for class indices), so that the empty tensor
+        # torchmetrics substitutes for a rank without instances has the states' dtype.
+        self.set_dtype(torch.float64)
+
+    def model_points(self, class_index: int) -> torch.Tensor:
+        """The ``(M_k, 3)`` evaluation points of one class (float64, on the metric's device)."""
+        if class_index not in self.class_indices:
+            raise KeyError(f"class {class_index} has no model points (known: {self.class_indices})")
+        return getattr(self, f"_points_{class_index}")
+
+    def update(
+        self,
+        R_pred: torch.Tensor,
+        t_pred: torch.Tensor,
+        R_gt: torch.Tensor,
+        t_gt: torch.Tensor,
+        obj_id: torch.Tensor,
+        depth_add: torch.Tensor | None = None,
+        valid: torch.Tensor | None = None,
+    ) -> None:
+        """Add a batch of instances.
+
+        Args:
+            R_pred, R_gt: ``(B, 3, 3)``; t_pred, t_gt: ``(B, 3)`` metres.
+            obj_id: ``(B,)`` 0-based class indices.
+            depth_add: ``(B,)`` per-instance depth-ADD, metres (NaN where unknown), or None.
+            valid: ``(B,)`` bool, False for a lost detection (a failure), or None (all valid).
+        """
+        device = self.device
+        R_pred, t_pred, R_gt, t_gt = (
+            torch.as_tensor(x).detach().to(device, torch.float64)
+            for x in (R_pred, t_pred, R_gt, t_gt)
+        )
+        obj_id = torch.as_tensor(obj_id).detach().to(device).reshape(-1).long()
+        B = obj_id.numel()
+        if (
+            R_pred.shape != (B, 3, 3)
+            or R_gt.shape != (B, 3, 3)
+            or t_pred.shape != (B, 3)
+            or t_gt.shape != (B, 3)
+        ):
+            raise ValueError(
+                f"expected R (B,3,3), t (B,3) with B = {B} (from obj_id); got R_pred "
+                f"{tuple(R_pred.shape)}, t_pred {tuple(t_pred.shape)}, R_gt {tuple(R_gt.shape)}, "
+                f"t_gt {tuple(t_gt.shape)}"
+            )
+        valid = (
+            torch.ones(B, dtype=torch.bool, device=device)
+            if valid is None
+            else torch.as_tensor(valid).to(device).reshape(-1).bool()
+        )
+        depth_add = (
+            torch.full((B,), math.nan, dtype=torch.float64, device=device)
+            if depth_add is None
+            else torch.as_tensor(depth_add).detach().to(device, torch.float64).reshape(-1)
+        )
+        if valid.numel() != B or depth_add.numel() != B:
+            raise ValueError(f"valid and depth_add must have {B} entries")
+        finite_pred = R_pred.reshape(B, -1).isfinite().all(1) & t_pred.isfinite().all(1)
+        ok = valid & finite_pred
+        gt_finite = R_gt.reshape(B, -1).isfinite().all(1) & t_gt.isfinite().all(1)
+        if bool((valid & ~gt_finite).any()):
+            raise ValueError("non-finite ground-truth pose for a valid instance")
+
+        distances = {
+            name: torch.full((B,), math.inf, dtype=torch.float64, device=device)
+            for name in DISTANCES
+        }
+        for k in obj_id[ok].unique().tolist():
+            idx = (ok & (obj_id == k)).nonzero().squeeze(1)
+            pts = self.model_points(k)
+            args = (R_pred[idx], t_pred[idx], R_gt[idx], t_gt[idx], pts)
+            d_add = add(*args, chunk_size=self.chunk_size)
+            d_adds = adds(*args, backend=self.adds_backend, chunk_size=self.chunk_size)
+            distances["add"][idx] = d_add
+            distances["adds"][idx] = d_adds
+            distances["add_s"][idx] = d_adds if k in self.symmetric_classes else d_add
+        self.obj_id.append(obj_id.to(torch.float64))
+        for name in DISTANCES:
+            getattr(self, name).append(distances[name])
+        self.depth_add.append(depth_add)
+
+    def _states(self) -> dict[str, torch.Tensor]:
+        """The accumulated per-instance tensors, concatenated (as seen after a sync)."""
+        out = {}
+        for name in ("obj_id", *DISTANCES, "depth_add"):
+            value = getattr(self, name)
+            if isinstance(value, list) and not value:
+                value = torch.zeros(0, dtype=torch.float64, device=self.device)
+            out[name] = dim_zero_cat(value)
+        out["obj_id"] = out["obj_id"].long()
+        return out
+
+    def _block(self, states: dict[str, torch.Tensor], with_depth: bool = True) -> dict[str, float]:
+        """Summary of one set of instances: AUCs, rates, count (and mean depth-ADD)."""
+        block: dict[str, float] = {}
+        for name in DISTANCES:
+            block[f"{name}_auc"] = auc(states[name], self.max_threshold)
+        for name in DISTANCES:
+            for thr in self.thresholds:
+                block[f"{name}_lt_{_threshold_key(thr)}"] = rate(states[name], thr, self.strict)
+        block["count"] = int(states["obj_id"].numel())
+        if with_depth:
+            block["depth_add"] = _mean_sorted(states["depth_add"])
+        return block
+
+    def compute(self) -> dict:
+        """The nested result (docs/ARCHITECTURE.md).
+
+        Returns:
+            ``{"all": block, "mean_of_objects": block, "per_object": {name: block}}``. A block has
+            ``add_auc, adds_auc, add_s_auc`` (0-100), ``{add,adds,add_s}_lt_{1cm,2cm}`` (percent),
+            ``count`` and ``depth_add`` (mean of the finite per-instance values, metres, NaN if
+            none). ``all`` pools every instance (one AUC over all of them); ``per_object`` has the
+            classes with at least one instance, in class order; ``mean_of_objects`` is the
+            unweighted mean over those objects of their AUCs, rates and depth-ADD (objects without
+            a finite depth-ADD left out of that mean), with ``count`` = instances and
+            ``num_objects`` = objects averaged.
+        """
+        states = self._states()
+        per_object = {}
+        for k in self.class_indices:
+            mask = states["obj_id"] == k
+            if bool(mask.any()):
+                per_object[self.class_names[k]] = self._block(
+                    {n: v[mask] for n, v in states.items()}
+                )
+        pooled = self._block(states)
+        mean_of_objects: dict[str, float] = {}
+        for key in pooled:
+            values = [blk[key] for blk in per_object.values()]
+            if key == "count":
+                mean_of_objects[key] = int(sum(values))
+            elif key == "depth_add":
+                finite = sorted(v for v in values if math.isfinite(v))
+                mean_of_objects[key] = sum(finite) / len(finite) if finite else math.nan
+            else:
+                mean_of_objects[key] = sum(values) / len(values) if values else math.nan
+        mean_of_objects["num_objects"] = len(per_object)
+        return {"all": pooled, "mean_of_objects": mean_of_objects, "per_object": per_object}
+
+    def per_instance(self) -> dict[str, torch.Tensor]:
+        """Per-instance values of every rank (synced under DDP), for scatter plots and CSVs.
+
+        Returns:
+            ``obj_id`` (n,) int64 and ``add, adds, add_s, depth_add`` (n,) float64 metres (inf for
+            failures, NaN depth-ADD where unknown), in update order, rank by rank.
+        """
+        with self.sync_context(should_sync=self._to_sync, should_unsync=True):
+            return {name: value.clone() for name, value in self._states().items()}
+
+    def plot(
+        self,
+        ax=None,
+        per_object: bool = False,
+        distances: Sequence[str] = ("add", "adds"),
+        num: int = 201,
+    ):
+        """Accuracy-threshold curves (pooled; one per object as well with ``per_object``).
+
+        Returns:
+            ``(fig, ax)``, a matplotlib figure drawn with the Agg canvas (no display needed).
+        """
+        from dttd.metrics.plot import plot_accuracy_curves
+
+        data = self.per_instance()
+        return plot_accuracy_curves(
+            {name: data[name] for name in distances},
+            obj_id=data["obj_id"],
+            class_names=self.class_names if per_object else None,
+            max_threshold=self.max_threshold,
+            num=num,
+            ax=ax,
+        )
+
+
+def flatten_metrics(result: Mapping, prefix: str = "") -> dict[str, float]:
+    """Flatten :meth:`PoseMetrics.compute`'s nested dict for logging.
+
+    ``{"all": {"add_auc": 71.2}}`` with prefix ``"test"`` -> ``{"test/all/add_auc": 71.2}``.
+    Values become floats (counts too, as Lightning loggers expect).
+    """
+    flat: dict[str, float] = {}
+    for key, value in result.items():
+        name = f"{prefix}/{key}" if prefix else str(key)
+        if isinstance(value, Mapping):
+            flat.update(flatten_metrics(value, name))
+        else:
+            flat[name] = float(value)
+    return flat
