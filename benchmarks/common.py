@@ -37,7 +37,9 @@ class Row:
         return asdict(self)
 
 
-def time_repeated(fn: Callable[[], object], repeats: int = 5, warmup: int = 1) -> tuple[float, float, list[float]]:
+def time_repeated(
+    fn: Callable[[], object], repeats: int = 5, warmup: int = 1
+) -> tuple[float, float, list[float]]:
     """Run ``fn`` ``warmup + repeats`` times; return (median, IQR, all timings) in seconds."""
     for _ in range(warmup):
         fn()
@@ -107,7 +109,9 @@ def format_table(rows: list[Row]) -> str:
         ]
         for r in rows
     ]
-    widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(header)]
+    widths = [
+        max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(header)
+    ]
     lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths))]
     lines.append("  ".join("-" * w for w in widths))
     lines += ["  ".join(c.ljust(w) for c, w in zip(b, widths)) for b in body]
