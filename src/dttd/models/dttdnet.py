@@ -1,0 +1,236 @@
+"""DTTDNet: RGB branch + geometry branch (+ GFF) -> modality fusion -> point-wise fusion -> heads.
+
+Defaults are the paper's (DESIGN.md section 1); every width is a keyword so a small CPU preset is
+just settings (see :data:`CPU_PRESET`). Variant ``mXpY`` = ``modality_layers=X, pointwise_layers=Y``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Sequence
+from typing import Literal
+
+import torch
+from torch import nn
+
+from dttd.geometry import quaternion_to_matrix
+from dttd.models.fusion import ModalityFusion, PointwiseFusion
+from dttd.models.gff import GlobalFilter
+from dttd.models.heads import PoseHeads
+from dttd.models.point_encoder import PointAutoEncoder
+from dttd.models.rgb_encoder import RGBEncoder
+
+__all__ = ["CPU_PRESET", "VARIANTS", "DTTDNet", "select_pose"]
+
+VARIANTS = {
+    "m0p6": (0, 6),
+    "m2p1": (2, 1),
+    "m2p2": (2, 2),
+    "m2p4": (2, 4),
+    "m4p2": (4, 2),
+    "m8p4": (8, 4),
+}
+
+# About 0.4M parameters (with m2p1, 20 classes, 256 points): trains on 2 CPU cores.
+CPU_PRESET = dict(
+    rgb_base_width=8,
+    psp_channels=64,
+    up_channels=(32, 32, 32),
+    d_rgb=32,
+    point_widths=(16, 32),
+    point_global_width=128,
+    point_code_dim=32,
+    decoder_widths=(64, 128),
+    modality_d_model=32,
+    modality_ffn=64,
+    modality_heads=2,
+    pointwise_d_model=64,
+    pointwise_ffn=64,
+    pointwise_heads=4,
+    head_widths=(64, 32, 32),
+)
+
+
+def select_pose(out: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The prediction of each instance's most confident point.
+
+    Returns ``R (B, 3, 3)``, ``t (B, 3)`` metres, ``conf (B,)``.
+    """
+    conf, best = out["conf"].max(dim=1)
+    quat = out["quat"].gather(1, best[:, None, None].expand(-1, 1, 4)).squeeze(1)
+    t = out["trans"].gather(1, best[:, None, None].expand(-1, 1, 3)).squeeze(1)
+    return quaternion_to_matrix(quat), t, conf
+
+
+class DTTDNet(nn.Module):
+    """Args (defaults = the paper's DTTD-Mobile model, ``m8p4``):
+    num_classes: number of object classes (heads have one output set per class).
+    num_points: N, the configured point count (GFF filter length, decoder output size).
+    modality_layers: X of ``mXpY`` (0 skips the modality-fusion stage).
+    pointwise_layers: Y of ``mXpY`` (0 skips the point-wise stage; X + Y must be > 0).
+    gff: geometric feature filtering on the geometry tokens.
+    rgb_base_width: ResNet-18 base width (64); rgb_batch_norm: torchvision BatchNorm (True;
+        the official release has none: ``False`` reproduces its structure).
+    psp_bins, psp_channels, up_channels, rgb_dropout: PSP / up-sampling (see RGBEncoder).
+    d_rgb: per-point RGB feature width, also the geometry latent width (official
+        ``base_latent``, 256).
+    rgb_log_softmax, rgb_input_scale: official quirks, off by default (see RGBEncoder).
+    point_widths, point_global_width, point_code_dim, decoder_widths: PointNet auto-encoder.
+    decoder: build the reconstruction decoder (needed by the Chamfer loss; True counts it
+        like the official model even when no Chamfer loss is used).
+    modality_d_model, modality_heads, modality_ffn: stage 1 (256, 4, 512).
+    pointwise_d_model, pointwise_heads, pointwise_ffn: stage 2 (512, 8, 512).
+    dropout: transformer dropout (0.1); gff_dropout: GFF dropout (0.0).
+    head_widths: hidden widths of the three heads (640, 256, 128).
+    """
+
+    def __init__(
+        self,
+        num_classes: int,
+        num_points: int = 1000,
+        modality_layers: int = 8,
+        pointwise_layers: int = 4,
+        gff: bool = False,
+        *,
+        rgb_base_width: int = 64,
+        rgb_batch_norm: bool = True,
+        psp_bins: Sequence[int] = (1, 2, 3, 6),
+        psp_channels: int = 1024,
+        up_channels: Sequence[int] = (512, 256, 256),
+        rgb_dropout: Sequence[float] = (0.3, 0.15, 0.15),
+        d_rgb: int = 256,
+        rgb_log_softmax: bool = False,
+        rgb_input_scale: Literal["unit", "official_255"] = "unit",
+        point_widths: Sequence[int] = (64, 128),
+        point_global_width: int = 1024,
+        point_code_dim: int = 256,
+        decoder_widths: Sequence[int] = (512, 1024),
+        decoder: bool = True,
+        modality_d_model: int = 256,
+        modality_heads: int = 4,
+        modality_ffn: int = 512,
+        pointwise_d_model: int = 512,
+        pointwise_heads: int = 8,
+        pointwise_ffn: int = 512,
+        dropout: float = 0.1,
+        gff_dropout: float = 0.0,
+        head_widths: Sequence[int] = (640, 256, 128),
+    ):
+        super().__init__()
+        if modality_layers < 0 or pointwise_layers < 0 or modality_layers + pointwise_layers == 0:
+            raise ValueError(
+                f"need modality_layers, pointwise_layers >= 0 and not both 0, got {modality_layers}, {pointwise_layers}"
+            )
+        self.num_classes, self.num_points = num_classes, num_points
+        self.modality_layers, self.pointwise_layers = modality_layers, pointwise_layers
+        self.rgb = RGBEncoder(
+            rgb_base_width, rgb_batch_norm, psp_bins, psp_channels, up_channels, rgb_dropout, d_rgb,
+            rgb_log_softmax, rgb_input_scale,
+        )  # fmt: skip
+        self.geometry = PointAutoEncoder(
+            num_points,
+            point_widths,
+            point_global_width,
+            point_code_dim,
+            d_rgb,
+            decoder_widths,
+            decoder,
+        )
+        # torch 2.13 corrupts the heap in the backward of a channels_last strided 1x1 conv with 4
+        # input channels (ResNet base width 4), so tiny test networks keep the default layout.
+        self._channels_last = rgb_base_width >= 8
+        self.gff = GlobalFilter(num_points, d_rgb, gff_dropout) if gff else None
+        self.modality_fusion = None
+        stage1 = 0
+        if modality_layers:
+            self.modality_fusion = ModalityFusion(
+                d_rgb, modality_d_model, modality_layers, modality_heads, modality_ffn, dropout
+            )
+            stage1 = self.modality_fusion.out_dim
+        self.pointwise_fusion = None
+        head_in = stage1
+        if pointwise_layers:
+            self.pointwise_fusion = PointwiseFusion(
+                2 * d_rgb + stage1,
+                pointwise_d_model,
+                pointwise_layers,
+                pointwise_heads,
+                pointwise_ffn,
+                dropout,
+            )
+            head_in += pointwise_d_model
+        self.heads = PoseHeads(head_in, num_classes, head_widths)
+
+    def forward(
+        self,
+        rgb: torch.Tensor,
+        points: torch.Tensor,
+        choose: torch.Tensor,
+        obj_id: torch.Tensor,
+        return_attention: bool = False,
+    ) -> dict[str, torch.Tensor]:
+        """Args:
+            rgb: ``(B, 3, S, S)`` ImageNet-normalised crop (S a multiple of 8).
+            points: ``(B, N, 3)`` observed points, camera frame, metres.
+            choose: ``(B, N)`` int64 flat pixel indices into the crop.
+            obj_id: ``(B,)`` int64 0-based classes (may differ within the batch).
+            return_attention: add ``attention``: a dict with the head-averaged attention weights
+                of the LAST layer of each present stage, ``"modality" (B, 2N, 2N)`` (tokens
+                ``[rgb_1..rgb_N, geo_1..geo_N]``) and ``"pointwise" (B, N, N)``.
+        Returns:
+            ``quat (B, N, 4)`` unit (w,x,y,z), ``trans (B, N, 3)`` absolute (point + offset),
+            ``conf (B, N)``, ``recon (B, num_points, 3)`` (absent without a decoder); float32.
+        """
+        if points.ndim != 3 or points.shape[-1] != 3 or choose.shape != points.shape[:2]:
+            raise ValueError(
+                f"points must be (B, N, 3) and choose (B, N), got {tuple(points.shape)}, {tuple(choose.shape)}"
+            )
+        if self._channels_last:
+            rgb = rgb.contiguous(memory_format=torch.channels_last)  # oneDNN's fast conv layout
+        rgb_feat = self.rgb(rgb, choose)
+        geo, recon = self.geometry(points)
+        if self.gff is not None:
+            geo = self.gff(geo)
+        rgb_feat = rgb_feat.to(geo.dtype)
+        attention = {}
+        fused = []
+        if self.modality_fusion is not None:
+            cross, attention["modality"] = self.modality_fusion(rgb_feat, geo, return_attention)
+            fused.append(cross)
+        if self.pointwise_fusion is not None:
+            tokens = torch.cat([rgb_feat, geo.to(rgb_feat.dtype), *fused], dim=-1)
+            glob, attention["pointwise"] = self.pointwise_fusion(tokens, return_attention)
+            fused.append(glob)
+        quat, offset, conf = self.heads(torch.cat(fused, dim=-1), obj_id)
+        out = {"quat": quat, "trans": points + offset, "conf": conf}
+        if recon is not None:
+            out["recon"] = recon.float()
+        if return_attention:
+            out["attention"] = {k: v.float() for k, v in attention.items()}
+        return out
+
+    select_pose = staticmethod(select_pose)
+
+    @torch.inference_mode()
+    def predict(self, batch: dict, bf16: bool = False) -> dict[str, torch.Tensor]:
+        """Eval-mode pose of each instance of a batch (the sample contract's keys).
+
+        Returns ``R (B, 3, 3)``, ``t (B, 3)``, ``conf (B,)``; ``bf16`` runs under CPU/GPU
+        bfloat16 autocast. The module's train/eval mode is restored afterwards.
+        """
+        was_training = self.training
+        self.eval()
+        device = next(self.parameters()).device
+        ctx = (
+            torch.autocast(device.type, dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
+        )
+        try:
+            with ctx:
+                out = self(
+                    batch["rgb"].to(device), batch["points"].to(device), batch["choose"].to(device),
+                    batch["obj_id"].to(device),
+                )  # fmt: skip
+        finally:
+            self.train(was_training)
+        R, t, conf = select_pose(out)
+        return {"R": R, "t": t, "conf": conf}

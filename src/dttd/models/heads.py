@@ -1,0 +1,65 @@
+"""Per-point, per-class pose heads of DTTDNet (DESIGN.md section 1, step 7).
+
+Each head is an MLP ``in_dim -> 640 -> 256 -> 128 -> num_classes * k`` (as official). Only the
+output rows of each instance's class are evaluated: the last layer's weights are gathered per
+batch element, so a batch may mix classes (the official code uses the first element's class for
+the whole batch). The layout of the last layer (class-major, ``class * k + j``) is the official one.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = ["ClassHead", "PoseHeads"]
+
+
+class ClassHead(nn.Module):
+    """``x (B, N, in_dim)``, ``obj_id (B,)`` -> ``(B, N, k)`` outputs of each instance's class."""
+
+    def __init__(
+        self, in_dim: int, num_classes: int, k: int, widths: Sequence[int] = (640, 256, 128)
+    ):
+        super().__init__()
+        dims = [in_dim, *widths]
+        self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(dims))
+        self.out = nn.Linear(dims[-1], num_classes * k)
+        self.num_classes, self.k = num_classes, k
+
+    def forward(self, x: torch.Tensor, obj_id: torch.Tensor) -> torch.Tensor:
+        for layer in self.hidden:
+            x = F.relu(layer(x))
+        weight = self.out.weight.view(self.num_classes, self.k, -1)[obj_id]  # (B, k, w)
+        bias = self.out.bias.view(self.num_classes, self.k)[obj_id]  # (B, k)
+        return torch.baddbmm(bias[:, None, :].to(x.dtype), x, weight.transpose(1, 2).to(x.dtype))
+
+
+class PoseHeads(nn.Module):
+    """Rotation (quaternion w,x,y,z), translation offset and confidence heads.
+
+    ``features (B, N, in_dim)``, ``obj_id (B,)`` int64 ->
+    ``(quat (B, N, 4) unit, offset (B, N, 3) metres, conf (B, N) in (0, 1))``.
+    """
+
+    def __init__(self, in_dim: int, num_classes: int, widths: Sequence[int] = (640, 256, 128)):
+        super().__init__()
+        self.conv_r = ClassHead(in_dim, num_classes, 4, widths)
+        self.conv_t = ClassHead(in_dim, num_classes, 3, widths)
+        self.conv_c = ClassHead(in_dim, num_classes, 1, widths)
+        self.num_classes = num_classes
+
+    def forward(self, features: torch.Tensor, obj_id: torch.Tensor):
+        if obj_id.shape != features.shape[:1]:
+            raise ValueError(
+                f"obj_id must be (B,) = ({features.shape[0]},), got {tuple(obj_id.shape)}"
+            )
+        if obj_id.numel() and (int(obj_id.min()) < 0 or int(obj_id.max()) >= self.num_classes):
+            raise ValueError(f"obj_id outside [0, {self.num_classes}): {obj_id.tolist()}")
+        quat = F.normalize(self.conv_r(features, obj_id).float(), dim=-1, eps=1e-12)
+        offset = self.conv_t(features, obj_id).float()
+        conf = torch.sigmoid(self.conv_c(features, obj_id).float()).squeeze(-1)
+        return quat, offset, conf
