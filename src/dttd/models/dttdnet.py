@@ -81,6 +81,10 @@ class DTTDNet(nn.Module):
     modality_d_model, modality_heads, modality_ffn: stage 1 (256, 4, 512).
     pointwise_d_model, pointwise_heads, pointwise_ffn: stage 2 (512, 8, 512).
     dropout: transformer dropout (0.1); gff_dropout: GFF dropout (0.0).
+    attention_dropout: dropout on the attention weights; None = ``dropout`` (the official
+        behaviour). On CPUs, SDPA has no fused kernel with attention dropout and falls back to
+        materialising every (L, L) map plus a Bernoulli mask, about 10x slower at the CPU
+        preset's sizes; the CPU preset therefore sets it to 0 (residual/FFN dropout stays).
     head_widths: hidden widths of the three heads (640, 256, 128).
     """
 
@@ -113,6 +117,7 @@ class DTTDNet(nn.Module):
         pointwise_heads: int = 8,
         pointwise_ffn: int = 512,
         dropout: float = 0.1,
+        attention_dropout: float | None = None,
         gff_dropout: float = 0.0,
         head_widths: Sequence[int] = (640, 256, 128),
     ):
@@ -144,7 +149,13 @@ class DTTDNet(nn.Module):
         stage1 = 0
         if modality_layers:
             self.modality_fusion = ModalityFusion(
-                d_rgb, modality_d_model, modality_layers, modality_heads, modality_ffn, dropout
+                d_rgb,
+                modality_d_model,
+                modality_layers,
+                modality_heads,
+                modality_ffn,
+                dropout,
+                attention_dropout,
             )
             stage1 = self.modality_fusion.out_dim
         self.pointwise_fusion = None
@@ -157,6 +168,7 @@ class DTTDNet(nn.Module):
                 pointwise_heads,
                 pointwise_ffn,
                 dropout,
+                attention_dropout,
             )
             head_in += pointwise_d_model
         self.heads = PoseHeads(head_in, num_classes, head_widths)

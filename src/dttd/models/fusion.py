@@ -56,10 +56,18 @@ class EncoderLayer(nn.Module):
     """Post-norm encoder layer: ``x = norm1(x + drop(attn(x)))``, ``x = norm2(x + drop(ffn(x)))``."""
 
     def __init__(
-        self, d_model: int, num_heads: int, ffn_dim: int, dropout: float = 0.1, eps: float = 1e-5
+        self,
+        d_model: int,
+        num_heads: int,
+        ffn_dim: int,
+        dropout: float = 0.1,
+        eps: float = 1e-5,
+        attention_dropout: float | None = None,
     ):
         super().__init__()
-        self.self_attn = SelfAttention(d_model, num_heads, dropout)
+        # nn.TransformerEncoderLayer uses one rate for both; None keeps that behaviour.
+        attn_p = dropout if attention_dropout is None else attention_dropout
+        self.self_attn = SelfAttention(d_model, num_heads, attn_p)
         self.linear1 = nn.Linear(d_model, ffn_dim)
         self.linear2 = nn.Linear(ffn_dim, d_model)
         self.norm1 = nn.LayerNorm(d_model, eps=eps)
@@ -90,11 +98,13 @@ class TransformerStack(nn.Module):
         num_heads: int,
         ffn_dim: int,
         dropout: float = 0.1,
+        attention_dropout: float | None = None,
     ):
         super().__init__()
         self.linear_projection = nn.Linear(in_dim, d_model)
         self.layers = nn.ModuleList(
-            EncoderLayer(d_model, num_heads, ffn_dim, dropout) for _ in range(num_layers)
+            EncoderLayer(d_model, num_heads, ffn_dim, dropout, attention_dropout=attention_dropout)
+            for _ in range(num_layers)
         )
         self.norm = nn.LayerNorm(d_model)
 
@@ -124,9 +134,12 @@ class ModalityFusion(nn.Module):
         num_heads: int = 4,
         ffn_dim: int = 512,
         dropout: float = 0.1,
+        attention_dropout: float | None = None,
     ):
         super().__init__()
-        self.stack = TransformerStack(d_in, d_model, num_layers, num_heads, ffn_dim, dropout)
+        self.stack = TransformerStack(
+            d_in, d_model, num_layers, num_heads, ffn_dim, dropout, attention_dropout
+        )
         self.out_dim = 2 * d_model
 
     def forward(self, rgb: torch.Tensor, geo: torch.Tensor, return_attention: bool = False):
@@ -149,9 +162,12 @@ class PointwiseFusion(nn.Module):
         num_heads: int = 8,
         ffn_dim: int = 512,
         dropout: float = 0.1,
+        attention_dropout: float | None = None,
     ):
         super().__init__()
-        self.stack = TransformerStack(in_dim, d_model, num_layers, num_heads, ffn_dim, dropout)
+        self.stack = TransformerStack(
+            in_dim, d_model, num_layers, num_heads, ffn_dim, dropout, attention_dropout
+        )
         self.out_dim = d_model
 
     def forward(self, x: torch.Tensor, return_attention: bool = False):
