@@ -47,6 +47,15 @@ format: $(STAMP) ## Apply ruff fixes and formatting
 	$(PY) -m ruff check --fix src tests benchmarks notebooks
 	$(PY) -m ruff format src tests benchmarks notebooks
 
+SCALE ?= cpu
+.PHONY: ablation
+ablation: $(STAMP) ## Run the four paper-table sweeps (SCALE=cpu: 46 jobs, ~85 min on 2 free cores; SCALE=paper: GPU, add ARGS="-o data.root=... --launcher submitit_slurm"), reusing finished jobs, then write reports/$(SCALE)/
+	$(PY) -m dttd.reports run --scale $(SCALE) $(ARGS)
+
+.PHONY: ablation-tables
+ablation-tables: $(STAMP) ## Rebuild reports/$(SCALE)/ (tables + figures) from existing sweep outputs without running anything
+	$(PY) -m dttd.reports tables --scale $(SCALE) $(ARGS)
+
 .PHONY: bench
 bench: $(STAMP) ## Run every benchmark in benchmarks/ and print one table
 	$(PY) benchmarks/run_all.py $(ARGS)

@@ -1,0 +1,1 @@
+# No callbacks (no checkpoints, no decay, the plain progress bar).

@@ -1,0 +1,7 @@
+# Plain CSV metrics in <run>/csv/ (for users without W&B).
+csv:
+  _target_: lightning.pytorch.loggers.CSVLogger
+  save_dir: ${paths.output_dir}
+  name: csv
+  version: ""
+  prefix: ""

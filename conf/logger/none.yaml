@@ -1,0 +1,1 @@
+# No experiment logger (console output and the run's files only).

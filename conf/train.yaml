@@ -1,0 +1,43 @@
+# Training entry point: `python src/train.py [group=option ...] [key=value ...]`.
+# The order of the defaults list is the merge order: later entries override earlier ones, the
+# experiment preset (scale) overrides the groups, debug overrides everything.
+defaults:
+  - train_schema            # typed schema (dttd/lit/config.py): unknown keys / bad types fail
+  - _self_                  # this file's values are the base; the groups below override them
+  - paths: default
+  - hydra: default
+  - data: synthetic
+  - model: m8p4
+  - cdl: cad
+  - trainer: cpu
+  - logger: wandb
+  - callbacks: default
+  - experiment: cpu         # scale preset: cpu (default, laptop-sized) | paper (GPU) | tiny (tests)
+  - debug: null             # debug=fast: a couple of batches, no checkpoints or loggers
+
+task_name: train
+tags: []
+seed: 42
+
+train: true                 # fit the model
+test: true                  # then evaluate on the test split
+test_ckpt: best             # which weights to test after training: best | last
+ckpt_path: null             # resume: a checkpoint (last.ckpt) of an earlier run
+baseline: true              # also score the centroid + identity baseline on the test split
+
+loss:
+  w: 0.015                  # initial weight of the confidence regulariser in L_ADD
+
+optim:
+  lr: 1.0e-5
+  min_lr: 1.0e-6
+  weight_decay: 0.05
+  betas: [0.9, 0.999]
+  warmup_epochs: 1.0
+  decay_margin: 0.033       # metres, mean validation ADD(S)
+  decay_factor: 0.3
+  decay_margin_factor: 0.8
+
+extras:
+  print_config: true
+  ignore_warnings: true

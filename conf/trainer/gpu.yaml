@@ -1,0 +1,7 @@
+defaults:
+  - default
+
+accelerator: gpu
+devices: 1
+precision: bf16-mixed
+benchmark: true

@@ -1,0 +1,340 @@
+"""Typed configuration: structured-config schemas, resolvers and fail-fast validation.
+
+The YAML files under ``conf/`` are the configuration; the dataclasses here are their *schemas*.
+Each is registered in Hydra's ConfigStore and named first in the matching defaults list
+(``train.yaml`` -> ``train_schema``, ``model/*.yaml`` -> ``model_schema``, ...), so Hydra rejects
+an unknown key (``model.modality_layer=3``) or a wrong type (``model.modality_layers=abc``) while
+composing, with the offending key in the message. :func:`validate_config` runs before any work
+starts and also catches what Hydra lets through: keys appended with ``+`` and keys that the
+instantiated class does not accept (every ``_target_`` node is checked against its signature).
+
+``gff`` is deliberately *not* declared anywhere (DESIGN.md section 4): it is absent unless the user
+appends it (``+gff=true``, ``++gff=true``, ``+gff=false``) and ``model.gff`` reads it with
+``${oc.select:gff,false}``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import importlib
+import inspect
+import os
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf, open_dict
+
+__all__ = [
+    "CDLConfig",
+    "ConfigError",
+    "EvalConfig",
+    "LossConfig",
+    "NetConfig",
+    "OptimConfig",
+    "PathsConfig",
+    "TrainConfig",
+    "project_root",
+    "register_configs",
+    "validate_config",
+]
+
+#: Keys that the user may append at the top level although no schema declares them.
+APPENDABLE_TOP_LEVEL_KEYS = ("gff",)
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot run, raised before any data or model is built."""
+
+
+def project_root() -> Path:
+    """The repository root (this file lives in ``<root>/src/dttd/lit/``)."""
+    return Path(__file__).resolve().parents[3]
+
+
+# --------------------------------------------------------------------------------------------
+# Schemas
+# --------------------------------------------------------------------------------------------
+@dataclass
+class NetConfig:
+    """DTTDNet's constructor arguments (``num_classes`` comes from the datamodule at setup).
+
+    Widths default to the paper's; the CPU and tiny presets (``experiment=cpu|tiny``) shrink them.
+    """
+
+    _target_: str = "dttd.models.DTTDNet"
+    num_points: int = 1000
+    modality_layers: int = 8
+    pointwise_layers: int = 4
+    gff: bool = False
+    rgb_base_width: int = 64
+    rgb_batch_norm: bool = True
+    psp_bins: list[int] = field(default_factory=lambda: [1, 2, 3, 6])
+    psp_channels: int = 1024
+    up_channels: list[int] = field(default_factory=lambda: [512, 256, 256])
+    rgb_dropout: list[float] = field(default_factory=lambda: [0.3, 0.15, 0.15])
+    d_rgb: int = 256
+    rgb_log_softmax: bool = False
+    rgb_input_scale: str = "unit"  # unit | official_255
+    point_widths: list[int] = field(default_factory=lambda: [64, 128])
+    point_global_width: int = 1024
+    point_code_dim: int = 256
+    decoder_widths: list[int] = field(default_factory=lambda: [512, 1024])
+    decoder: bool = True
+    modality_d_model: int = 256
+    modality_heads: int = 4
+    modality_ffn: int = 512
+    pointwise_d_model: int = 512
+    pointwise_heads: int = 8
+    pointwise_ffn: int = 512
+    dropout: float = 0.1
+    attention_dropout: float | None = None  # None = dropout (official); CPU preset: 0
+    gff_dropout: float = 0.0
+    head_widths: list[int] = field(default_factory=lambda: [640, 256, 128])
+
+
+@dataclass
+class CDLConfig:
+    """Chamfer-distance loss: which reference set supervises the decoder, and its weight."""
+
+    reference: str = "cad"  # cad | cad_posed | depth | none
+    weight: float = 0.3
+
+
+@dataclass
+class LossConfig:
+    """ADD-with-confidence loss: the confidence regulariser's initial weight ``w``."""
+
+    w: float = 0.015
+
+
+@dataclass
+class OptimConfig:
+    """AdamW + linear warm-up + cosine, and the DenseFusion-style decay (DESIGN.md section 1)."""
+
+    lr: float = 1.0e-5
+    min_lr: float = 1.0e-6
+    weight_decay: float = 0.05
+    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
+    warmup_epochs: float = 1.0
+    decay_margin: float = 0.033  # metres: decay once mean validation ADD(S) falls below it
+    decay_factor: float = 0.3  # multiplies lr, min lr and w
+    decay_margin_factor: float = 0.8  # shrinks the margin after each decay
+
+
+@dataclass
+class PathsConfig:
+    root_dir: str = MISSING
+    data_dir: str = MISSING
+    log_dir: str = MISSING
+    output_dir: str = MISSING
+    work_dir: str = MISSING
+
+
+@dataclass
+class ExtrasConfig:
+    print_config: bool = True
+    ignore_warnings: bool = True
+
+
+@dataclass
+class _RunConfig:
+    task_name: str = MISSING
+    preset: str = MISSING  # the scale preset in use: cpu | paper | tiny (set by experiment/*)
+    preset_description: str = ""
+    tags: list[str] = field(default_factory=list)
+    seed: int | None = 42
+    ckpt_path: str | None = None
+    model: NetConfig = MISSING
+    data: Any = MISSING
+    trainer: Any = MISSING
+    logger: Any = None
+    callbacks: Any = None
+    paths: PathsConfig = field(default_factory=PathsConfig)
+    extras: ExtrasConfig = field(default_factory=ExtrasConfig)
+
+
+@dataclass
+class TrainConfig(_RunConfig):
+    train: bool = True
+    test: bool = True
+    test_ckpt: str = "best"  # weights tested after training: best | last
+    baseline: bool = True  # also evaluate the centroid + identity baseline on the test split
+    cdl: CDLConfig = MISSING
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+
+
+@dataclass
+class EvalConfig(_RunConfig):
+    baseline: bool = True
+    frames_dir: str | None = None  # unlabeled frames in the DTTD-Mobile layout -> poses + overlays
+    frames_list: str | None = None  # optional list of frame ids under frames_dir
+    overlays: bool = True
+    cdl: Any = None
+    loss: Any = None
+    optim: Any = None
+    train: Any = None
+    test: Any = None
+    test_ckpt: Any = None
+
+
+def register_configs() -> None:
+    """Register the schemas (idempotent) and the ``project_root`` resolver."""
+    cs = ConfigStore.instance()
+    cs.store(name="train_schema", node=TrainConfig)
+    cs.store(name="eval_schema", node=EvalConfig)
+    cs.store(group="model", name="model_schema", node=NetConfig)
+    cs.store(group="cdl", name="cdl_schema", node=CDLConfig)
+    cs.store(group="paths", name="paths_schema", node=PathsConfig)
+    if not OmegaConf.has_resolver("project_root"):
+        OmegaConf.register_new_resolver("project_root", lambda: str(project_root()))
+    if not OmegaConf.has_resolver("wandb_offline"):
+        # Offline unless the user asked W&B for online mode through its own variable.
+        OmegaConf.register_new_resolver(
+            "wandb_offline",
+            lambda: os.environ.get("WANDB_MODE", "offline").lower() not in ("online", "run"),
+        )
+
+
+register_configs()
+
+
+# --------------------------------------------------------------------------------------------
+# Validation
+# --------------------------------------------------------------------------------------------
+def _suggest(key: str, options: typing.Iterable[str]) -> str:
+    close = difflib.get_close_matches(key, list(options), n=1)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _check_schema(cfg: DictConfig, schema: type) -> None:
+    """Merge ``cfg`` into a fresh copy of ``schema``: unknown keys and bad types raise."""
+    plain = OmegaConf.to_container(cfg, resolve=False)
+    for key in APPENDABLE_TOP_LEVEL_KEYS:
+        plain.pop(key, None)
+    plain.pop("hydra", None)
+    base = OmegaConf.structured(schema)
+    try:
+        merged = OmegaConf.merge(base, plain)
+        # Resolve the typed part so e.g. a bool field fed by an interpolation is checked too.
+        for name in ("model", "cdl", "loss", "optim"):
+            node = merged.get(name)
+            if isinstance(node, DictConfig):
+                OmegaConf.to_container(node, resolve=True)
+    except Exception as err:  # omegaconf raises several error types; all mean "bad config"
+        key = getattr(err, "full_key", None) or ""
+        msg = str(err).splitlines()[0]
+        leaf = key.rpartition(".")[2]
+        owner = getattr(err, "object_type", None)
+        legal = (
+            [f.name for f in dataclasses.fields(owner)] if dataclasses.is_dataclass(owner) else []
+        )
+        hint = _suggest(leaf, legal)
+        raise ConfigError(f"invalid config{f' at {key!r}' if key else ''}: {msg}{hint}") from None
+
+
+def _annotation_accepts(annotation: Any, value: Any) -> bool:
+    """Loose type check of a scalar config value against a constructor annotation."""
+    if annotation is inspect.Parameter.empty or annotation is Any or value is None:
+        return True
+    if isinstance(annotation, str):  # postponed annotations that could not be evaluated
+        return True
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        return any(_annotation_accepts(a, value) for a in typing.get_args(annotation))
+    if origin is typing.Literal:
+        return value in typing.get_args(annotation)
+    simple = {int: (int,), float: (int, float), bool: (bool,), str: (str,)}
+    if annotation in simple:
+        if annotation is not bool and isinstance(value, bool):
+            return False
+        return isinstance(value, simple[annotation])
+    return True
+
+
+def _check_target(node: DictConfig, path: str) -> None:
+    target = node.get("_target_")
+    module_name, _, attr = str(target).rpartition(".")
+    try:
+        obj = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError, ValueError) as err:
+        raise ConfigError(f"{path}._target_: cannot import {target!r} ({err})") from None
+    try:
+        signature = inspect.signature(obj)
+    except (TypeError, ValueError):
+        return
+    params = signature.parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return
+    try:
+        hints = typing.get_type_hints(obj.__init__ if inspect.isclass(obj) else obj)
+    except Exception:  # unresolvable forward references: fall back to no type checks
+        hints = {}
+    for key in node:
+        if str(key).startswith("_") and str(key).endswith("_"):
+            continue
+        if key not in params:
+            raise ConfigError(
+                f"{path}.{key}: {target} accepts no argument '{key}'{_suggest(str(key), params)}"
+            )
+        value = node._get_node(key)
+        if value is None or OmegaConf.is_interpolation(node, key):
+            continue
+        if isinstance(value, DictConfig | ListConfig):
+            continue
+        raw = value._value()
+        if not _annotation_accepts(hints.get(key, inspect.Parameter.empty), raw):
+            raise ConfigError(
+                f"{path}.{key}={raw!r}: {target} expects {hints.get(key)}, got {type(raw).__name__}"
+            )
+
+
+def _walk_targets(node: Any, path: str) -> None:
+    if isinstance(node, DictConfig):
+        if "_target_" in node:
+            _check_target(node, path)
+        for key in node:
+            child = node._get_node(key)
+            if isinstance(child, DictConfig | ListConfig):
+                _walk_targets(child, f"{path}.{key}" if path else str(key))
+    elif isinstance(node, ListConfig):
+        for i, child in enumerate(node):
+            _walk_targets(child, f"{path}[{i}]")
+
+
+def validate_config(cfg: DictConfig, schema: type = TrainConfig) -> None:
+    """Fail fast, with the offending key named, on a config that cannot run.
+
+    Checks: the whole tree against ``schema`` (unknown keys, wrong types, missing values), the
+    appendable ``gff`` key's type, and every ``_target_`` node against the target's signature.
+    """
+    if "gff" in cfg and not isinstance(cfg.gff, bool):
+        raise ConfigError(f"gff must be true or false, got {cfg.gff!r}")
+    _check_schema(cfg, schema)
+    for group in ("model", "data", "trainer", "logger", "callbacks"):
+        if group in cfg and cfg[group] is not None:
+            _walk_targets(cfg[group], group)
+    if schema is TrainConfig:
+        if cfg.cdl.reference not in ("cad", "cad_posed", "depth", "none"):
+            raise ConfigError(
+                f"cdl.reference must be cad, cad_posed, depth or none, got {cfg.cdl.reference!r}"
+            )
+        if cfg.test_ckpt not in ("best", "last"):
+            raise ConfigError(f"test_ckpt must be best or last, got {cfg.test_ckpt!r}")
+        if not cfg.train and not cfg.test:
+            raise ConfigError("train=false and test=false: nothing to do")
+    if cfg.ckpt_path is not None and not Path(cfg.ckpt_path).is_file():
+        raise ConfigError(f"ckpt_path={cfg.ckpt_path!r} is not a file")
+
+
+def resolved_container(cfg: DictConfig) -> dict:
+    """The config as plain Python with every ``${...}`` resolved (for loggers and outputs)."""
+    cfg = cfg.copy()
+    with open_dict(cfg):
+        cfg.pop("hydra", None)
+    return OmegaConf.to_container(cfg, resolve=True)

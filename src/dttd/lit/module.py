@@ -1,0 +1,366 @@
+"""DTTDLitModule: DTTDNet + PoseLoss + PoseMetrics under Lightning.
+
+The network is built in :meth:`configure_model`, once the datamodule has told the module how many
+classes the dataset has; the metrics are built in :meth:`setup` from the datamodule's evaluation
+model points and symmetric classes. Metric objects are kept out of ``state_dict`` (a checkpoint
+holds the network only), so one checkpoint can be evaluated on any split or dataset.
+
+Logged names: ``train/loss``, ``train/loss_add``, ``train/loss_chamfer``, ``train/add_dist``
+(``PoseLoss``'s ``dis``: ADD(S) of the most confident point's pose, metres), ``train/w``,
+``train/lr``; ``{val,test}/add_auc``, ``adds_auc``, ``add_s_auc``, ``add_lt_1cm``, ``add_lt_2cm``,
+``adds_lt_1cm``, ``adds_lt_2cm``, and ``val/add_mean`` (mean ADD(S) of the predicted poses over the
+validation instances, metres, from PoseMetrics: the DenseFusion decay criterion), ``val/loss``;
+``test_baseline/*`` for the centroid + identity baseline.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import numpy as np
+import torch
+import torch.distributed as dist
+from hydra.utils import instantiate
+from lightning.pytorch.utilities import rank_zero_warn
+from torchmetrics import MeanMetric
+
+from dttd.lit.baseline import centroid_baseline
+from dttd.lit.outputs import to_builtin, write_test_outputs
+from dttd.lit.schedule import WarmupCosineLR
+
+__all__ = ["METRIC_KEYS", "DTTDLitModule"]
+
+#: PoseMetrics figures logged per stage (pooled over all instances).
+METRIC_KEYS = (
+    "add_auc",
+    "adds_auc",
+    "add_s_auc",
+    "add_lt_1cm",
+    "add_lt_2cm",
+    "adds_lt_1cm",
+    "adds_lt_2cm",
+    "add_s_lt_1cm",
+    "add_s_lt_2cm",
+)
+
+
+def _rng_state() -> dict[str, Any]:
+    """Global RNG states as tensors and builtins (loadable with ``torch.load(weights_only=True)``)."""
+    name, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002  (global RNG)
+    version, internal, gauss = random.getstate()
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": [name, torch.from_numpy(keys.astype(np.int64)), pos, has_gauss, cached],
+        "python": [version, torch.tensor(internal, dtype=torch.int64), gauss],
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: Mapping[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    name, keys, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((name, keys.numpy().astype(np.uint32), pos, has_gauss, cached))  # noqa: NPY002
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(int(x) for x in internal.tolist()), gauss))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+class DTTDLitModule(pl.LightningModule):
+    """Trains and evaluates one DTTDNet variant.
+
+    Args:
+        net: DTTDNet's config (``_target_`` + kwargs, without ``num_classes``).
+        cdl: ``{"reference": cad|cad_posed|depth|none, "weight": float}``.
+        loss: ``{"w": float}``, the confidence weight of the ADD loss.
+        optim: AdamW + schedule settings (see ``dttd.lit.config.OptimConfig``).
+        preset: name of the scale preset, recorded with the hyperparameters.
+        baseline: also score the centroid + identity baseline in the test stage.
+        num_classes: fixed class count; ``None`` takes it from the datamodule.
+    """
+
+    def __init__(
+        self,
+        net: Mapping[str, Any],
+        cdl: Mapping[str, Any],
+        loss: Mapping[str, Any],
+        optim: Mapping[str, Any],
+        preset: str = "",
+        baseline: bool = True,
+        num_classes: int | None = None,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        from dttd.models import PoseLoss  # imported here: the model package is optional at import
+
+        self.loss_fn = PoseLoss(
+            w=float(loss["w"]),
+            cdl_weight=float(cdl["weight"]),
+            cdl_reference=str(cdl["reference"]),
+        )
+        self.net: torch.nn.Module | None = None
+        self.output_dir: Path | None = None  # where the test stage writes its tables
+        self.test_summary: dict[str, Any] | None = None  # filled at the end of a test stage
+        self.run_info: dict[str, Any] = {}  # extra fields for test/metrics.json
+        self.val_loss = MeanMetric()
+        # Kept in a plain dict so they stay out of state_dict (see the module docstring).
+        self._metrics: dict[str, Any] = {}
+        self._test_frames: list[str] = []
+        if num_classes is not None:
+            self.build(num_classes)
+
+    # ---------------------------------------------------------------- construction
+    def build(self, num_classes: int) -> None:
+        """Instantiate the network for ``num_classes`` classes (once)."""
+        if self.net is not None:
+            return
+        net_cfg = {k: v for k, v in dict(self.hparams.net).items()}
+        self.net = instantiate(net_cfg, num_classes=int(num_classes), _convert_="all")
+        self.hparams.num_classes = int(num_classes)
+
+    def _datamodule(self):
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        if dm is None:
+            raise RuntimeError(
+                "DTTDLitModule needs a DTTDDataModule (trainer.fit/test(model, datamodule=dm)): "
+                "it provides the class count, evaluation model points and symmetric classes"
+            )
+        return dm
+
+    def configure_model(self) -> None:
+        if self.net is None:
+            self.build(self._datamodule().num_classes)
+
+    def setup(self, stage: str) -> None:
+        from dttd.metrics import PoseMetrics
+
+        if (
+            self.device.type == "cpu"
+            and torch.get_num_threads() == 1
+            and torch.backends.mkldnn.enabled
+        ):
+            # oneDNN's channels-last convolution backward corrupts the heap with one thread
+            # (torch 2.13 CPU; DDP on CPU sets one thread per process): use the native kernels.
+            rank_zero_warn("one CPU thread: disabling oneDNN (mkldnn) to avoid a torch crash")
+            torch.backends.mkldnn.enabled = False
+        dm = self._datamodule()
+        self.class_names = {int(k): str(v) for k, v in dm.class_names.items()}
+        symmetric = [int(c) for c in dm.symmetric_classes]
+        num_classes = int(self.hparams.num_classes or dm.num_classes)
+        lut = torch.zeros(num_classes, dtype=torch.bool)
+        lut[symmetric] = True
+        self.register_buffer("symmetric_lut", lut, persistent=False)
+        model_points = {int(k): torch.as_tensor(v) for k, v in dm.eval_model_points.items()}
+        for name in ("val", "test", "baseline"):
+            self._metrics[name] = PoseMetrics(
+                model_points=model_points,
+                symmetric_classes=symmetric,
+                class_names=self.class_names,
+            )
+
+    def _metric(self, name: str):
+        metric = self._metrics[name]
+        return metric.to(self.device)
+
+    # ---------------------------------------------------------------- forward
+    def forward(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        return self.net(batch["rgb"], batch["points"], batch["choose"], batch["obj_id"])
+
+    def _loss(self, out: Mapping[str, torch.Tensor], batch: Mapping[str, Any]):
+        return self.loss_fn(out, batch, self.symmetric_lut[batch["obj_id"]])
+
+    def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor:
+        out = self(batch)
+        parts = self._loss(out, batch)
+        bs = int(batch["obj_id"].shape[0])
+        log = dict(on_step=True, on_epoch=True, batch_size=bs, sync_dist=True)
+        self.log("train/loss", parts["loss"], prog_bar=True, **log)
+        self.log("train/loss_add", parts["add"], **log)
+        self.log("train/loss_chamfer", parts["chamfer"], **log)
+        self.log("train/add_dist", parts["dis"], prog_bar=True, **log)
+        self.log("train/w", float(self.loss_fn.w), on_step=True, on_epoch=False, batch_size=bs)
+        lr = self.trainer.optimizers[0].param_groups[0]["lr"] if self.trainer.optimizers else 0.0
+        self.log("train/lr", lr, on_step=True, on_epoch=False, batch_size=bs)
+        return parts["loss"]
+
+    def _update_pose_metric(self, name: str, R, t, batch: Mapping[str, Any]) -> None:
+        self._metric(name).update(
+            R.float(),
+            t.float(),
+            batch["R"].float(),
+            batch["t"].float(),
+            batch["obj_id"],
+            depth_add=batch.get("depth_add"),
+            valid=batch.get("valid"),
+        )
+
+    def validation_step(self, batch: Mapping[str, Any], batch_idx: int) -> None:
+        out = self(batch)
+        valid = batch.get("valid")
+        if valid is None or bool(valid.all()):
+            self.val_loss.update(self._loss(out, batch)["loss"].float(), len(batch["obj_id"]))
+        R, t, _ = self.net.select_pose(out)
+        self._update_pose_metric("val", R, t, batch)
+
+    def test_step(self, batch: Mapping[str, Any], batch_idx: int) -> None:
+        out = self(batch)
+        R, t, _ = self.net.select_pose(out)
+        self._update_pose_metric("test", R, t, batch)
+        if self.hparams.baseline:
+            R0, t0 = centroid_baseline(batch["points"])
+            self._update_pose_metric("baseline", R0, t0, batch)
+        self._test_frames.extend(str(f) for f in batch["frame"])
+
+    # ---------------------------------------------------------------- epoch ends
+    def _log_pooled(self, prefix: str, pooled: Mapping[str, Any], prog: tuple[str, ...] = ()):
+        # Values are already synchronised across processes by PoseMetrics.compute().
+        for key in METRIC_KEYS:
+            if key in pooled:
+                self.log(f"{prefix}/{key}", float(pooled[key]), prog_bar=key in prog)
+
+    def on_validation_epoch_end(self) -> None:
+        metric = self._metric("val")
+        results = metric.compute()
+        add_s = metric.per_instance()["add_s"].float()
+        finite = add_s[torch.isfinite(add_s)]
+        mean_add = float(finite.mean()) if finite.numel() else math.inf
+        metric.reset()
+        self._log_pooled("val", results["all"], prog=("add_auc",))
+        self.log("val/add_mean", mean_add, prog_bar=True)
+        if self.val_loss.update_called:
+            self.log("val/loss", self.val_loss.compute())
+        self.val_loss.reset()
+
+    def on_test_epoch_start(self) -> None:
+        self._test_frames = []
+        for name in ("test", "baseline"):
+            self._metric(name).reset()
+
+    def on_test_epoch_end(self) -> None:
+        metric = self._metric("test")
+        results = metric.compute()
+        per_instance = metric.per_instance()
+        baseline = self._metric("baseline").compute() if self.hparams.baseline else None
+        frames = self._gather_frames(self._test_frames)
+        self._log_pooled("test", results["all"])
+        if baseline is not None:
+            self._log_pooled("test_baseline", baseline["all"])
+        self.test_summary = {"results": to_builtin(results)}
+        if baseline is not None:
+            self.test_summary["baseline"] = to_builtin(baseline)
+        if self.trainer.is_global_zero:
+            self._write_test_outputs(metric, results, per_instance, frames, baseline)
+
+    def _gather_frames(self, frames: list[str]) -> list[str]:
+        if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
+            return frames
+        gathered: list[list[str] | None] = [None] * dist.get_world_size()
+        dist.all_gather_object(gathered, frames)
+        return [f for part in gathered for f in part]  # rank order, as PoseMetrics' cat states
+
+    def _write_test_outputs(self, metric, results, per_instance, frames, baseline) -> None:
+        out_dir = Path(self.output_dir or self.trainer.default_root_dir) / "test"
+        try:
+            figure = metric.plot()[0]
+        except Exception as err:  # a plot must never lose the tables
+            self.print(f"accuracy-threshold plot failed: {err}")
+            figure = None
+        run_info = {
+            "preset": self.hparams.preset,
+            "net": dict(self.hparams.net),
+            "cdl": dict(self.hparams.cdl),
+            "num_parameters": sum(p.numel() for p in self.net.parameters()),
+            "world_size": self.trainer.world_size,
+            **self.run_info,
+        }
+        if len(frames) != len(per_instance["obj_id"]):
+            frames = None  # cannot pair frame ids with results (should not happen)
+        paths = write_test_outputs(
+            out_dir,
+            results=results,
+            per_instance=per_instance,
+            frames=frames,
+            class_names=self.class_names,
+            baseline=baseline,
+            run_info=run_info,
+            figure=figure,
+        )
+        self.test_summary["paths"] = {k: str(v) for k, v in paths.items()}
+        self._log_media(paths, figure)
+        if figure is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(figure)
+
+    def _log_media(self, paths: Mapping[str, Path], figure) -> None:
+        import json
+
+        from lightning.pytorch.loggers import WandbLogger
+
+        for logger in self.loggers:
+            if not isinstance(logger, WandbLogger):
+                continue
+            rows = json.loads(Path(paths["per_object_json"]).read_text())
+            columns = list(rows[0].keys()) if rows else []
+            logger.log_table(
+                key="test/per_object", columns=columns, data=[list(r.values()) for r in rows]
+            )
+            if "accuracy_curve" in paths:
+                logger.log_image(key="test/accuracy_curve", images=[str(paths["accuracy_curve"])])
+
+    # ---------------------------------------------------------------- optimisation
+    def configure_optimizers(self):
+        o = self.hparams.optim
+        optimizer = torch.optim.AdamW(
+            self.net.parameters(),
+            lr=float(o["lr"]),
+            weight_decay=float(o["weight_decay"]),
+            betas=tuple(float(b) for b in o["betas"]),
+        )
+        total = self.trainer.estimated_stepping_batches
+        if not math.isfinite(total):
+            raise ValueError("the cosine schedule needs a finite trainer.max_epochs or max_steps")
+        batches = self.trainer.num_training_batches
+        accumulate = self.trainer.accumulate_grad_batches
+        steps_per_epoch = max(1, math.ceil(batches / accumulate)) if math.isfinite(batches) else 1
+        warmup = round(float(o["warmup_epochs"]) * steps_per_epoch)
+        scheduler = WarmupCosineLR(
+            optimizer,
+            max_lr=float(o["lr"]),
+            min_lr=float(o["min_lr"]),
+            warmup_steps=min(warmup, max(0, int(total) - 1)),
+            total_steps=max(1, int(total)),
+        )
+        return {
+            "optimizer": optimizer,
+            "lr_scheduler": {"scheduler": scheduler, "interval": "step", "frequency": 1},
+        }
+
+    # ---------------------------------------------------------------- checkpoint state
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        from lightning.pytorch.loggers import WandbLogger
+
+        run_ids = [lg.version for lg in self.loggers if isinstance(lg, WandbLogger)]
+        checkpoint["dttd"] = {
+            "loss_w": float(self.loss_fn.w),
+            "num_classes": self.hparams.num_classes,
+            "wandb_run_id": run_ids[0] if run_ids else None,
+            "rng": _rng_state(),
+        }
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        state = checkpoint.get("dttd", {})
+        if "loss_w" in state:
+            self.loss_fn.w = float(state["loss_w"])
+        # The global RNGs drive the training data order, augmentation and dropout: restoring them
+        # here (the model is built, the next epoch's data iterator not yet) continues the data
+        # stream exactly as in an uninterrupted run.
+        if state.get("rng") is not None:
+            _set_rng_state(state["rng"])

@@ -1,0 +1,195 @@
+"""Test-stage outputs of a run (docs/ARCHITECTURE.md, "Run outputs").
+
+``<run>/test/``: ``metrics.json`` (``PoseMetrics.compute()`` + the baseline + run info),
+``per_object.{md,csv,json}``, ``per_instance.csv``, ``accuracy_curve.png`` and
+``comparison.md`` (model vs the centroid + identity baseline, side by side).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = [
+    "COLUMNS",
+    "comparison_markdown",
+    "per_object_rows",
+    "to_builtin",
+    "write_test_outputs",
+]
+
+#: Per-object table columns: (key in a PoseMetrics block, header).
+COLUMNS: tuple[tuple[str, str], ...] = (
+    ("count", "instances"),
+    ("add_auc", "ADD AUC"),
+    ("adds_auc", "ADD-S AUC"),
+    ("add_s_auc", "ADD(S) AUC"),
+    ("add_lt_1cm", "ADD <1cm"),
+    ("add_lt_2cm", "ADD <2cm"),
+    ("adds_lt_1cm", "ADD-S <1cm"),
+    ("adds_lt_2cm", "ADD-S <2cm"),
+    ("depth_add", "depth-ADD (m)"),
+)
+
+#: The figures of the model-vs-baseline comparison.
+SUMMARY_KEYS: tuple[tuple[str, str], ...] = (
+    ("add_auc", "ADD AUC"),
+    ("adds_auc", "ADD-S AUC"),
+    ("add_s_auc", "ADD(S) AUC"),
+    ("add_lt_1cm", "ADD <1cm"),
+    ("add_lt_2cm", "ADD <2cm"),
+    ("adds_lt_1cm", "ADD-S <1cm"),
+    ("adds_lt_2cm", "ADD-S <2cm"),
+)
+
+
+def to_builtin(value: Any) -> Any:
+    """Tensors, numpy scalars and nested containers -> JSON-able Python (NaN/inf -> None)."""
+    if isinstance(value, torch.Tensor):
+        value = value.tolist() if value.numel() != 1 else value.item()
+    if hasattr(value, "item") and not isinstance(value, list | tuple | dict):
+        value = value.item()
+    if isinstance(value, Mapping):
+        return {str(k): to_builtin(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_builtin(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _fmt(value: Any, key: str) -> str:
+    if value is None:
+        return "-"
+    if key == "count":
+        return str(int(value))
+    if key == "depth_add":
+        return f"{float(value):.4f}"
+    return f"{float(value):.2f}"
+
+
+def per_object_rows(results: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """One row per object (name order) plus the pooled and mean-of-objects rows, last."""
+    rows = []
+    for name, block in sorted(results["per_object"].items()):
+        rows.append({"object": name, **{k: block.get(k) for k, _ in COLUMNS}})
+    rows.append({"object": "all (pooled)", **{k: results["all"].get(k) for k, _ in COLUMNS}})
+    mean = results.get("mean_of_objects", {})
+    rows.append({"object": "mean of objects", **{k: mean.get(k) for k, _ in COLUMNS}})
+    return [to_builtin(r) for r in rows]
+
+
+def _markdown_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def per_object_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
+    headers = ["object", *(h for _, h in COLUMNS)]
+    body = [[str(r["object"]), *(_fmt(r[k], k) for k, _ in COLUMNS)] for r in rows]
+    return _markdown_table(headers, body)
+
+
+def comparison_markdown(
+    model: Mapping[str, Any], baseline: Mapping[str, Any] | None, *, label: str = "model"
+) -> str:
+    """Pooled test figures of the model beside the centroid + identity baseline's."""
+    headers = ["figure (all objects, pooled)", label]
+    if baseline is not None:
+        headers += ["baseline (centroid, identity R)", "difference"]
+    body = []
+    for key, name in SUMMARY_KEYS:
+        m = model.get(key)
+        row = [name, _fmt(m, key)]
+        if baseline is not None:
+            b = baseline.get(key)
+            diff = None if m is None or b is None else float(m) - float(b)
+            row += [_fmt(b, key), "-" if diff is None else f"{diff:+.2f}"]
+        body.append(row)
+    body.append(["instances", _fmt(model.get("count"), "count")] + (["", ""] if baseline else []))
+    return _markdown_table(headers, body)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def write_test_outputs(
+    out_dir: str | os.PathLike,
+    *,
+    results: Mapping[str, Any],
+    per_instance: Mapping[str, torch.Tensor],
+    frames: Sequence[str] | None,
+    class_names: Mapping[int, str],
+    baseline: Mapping[str, Any] | None = None,
+    run_info: Mapping[str, Any] | None = None,
+    figure: Any = None,
+) -> dict[str, Path]:
+    """Write the test-stage files into ``out_dir`` and return their paths by kind."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+
+    metrics = dict(to_builtin(results))
+    if baseline is not None:
+        metrics["baseline"] = {
+            "description": "centroid of the observed points, identity rotation",
+            "all": to_builtin(baseline["all"]),
+            "mean_of_objects": to_builtin(baseline.get("mean_of_objects", {})),
+            "per_object": to_builtin(baseline.get("per_object", {})),
+        }
+    metrics["run"] = to_builtin(dict(run_info or {}))
+    paths["metrics"] = out / "metrics.json"
+    _atomic_write_text(paths["metrics"], json.dumps(metrics, indent=2, allow_nan=False) + "\n")
+
+    rows = per_object_rows(results)
+    paths["per_object_json"] = out / "per_object.json"
+    _atomic_write_text(paths["per_object_json"], json.dumps(rows, indent=2) + "\n")
+    paths["per_object_md"] = out / "per_object.md"
+    _atomic_write_text(paths["per_object_md"], per_object_markdown(rows))
+    paths["per_object_csv"] = out / "per_object.csv"
+    with open(paths["per_object_csv"], "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=["object", *(k for k, _ in COLUMNS)])
+        writer.writeheader()
+        writer.writerows(rows)
+
+    inst = {k: v.detach().cpu().tolist() for k, v in per_instance.items()}
+    n = len(inst["obj_id"])
+    if frames is not None and len(frames) != n:
+        raise ValueError(f"{len(frames)} frame ids for {n} per-instance results")
+    paths["per_instance"] = out / "per_instance.csv"
+    with open(paths["per_instance"], "w", newline="", encoding="utf-8") as f:
+        writer = csv.writer(f)
+        writer.writerow(["frame", "obj_id", "name", "add", "adds", "add_s", "depth_add"])
+        for i in range(n):
+            cls = int(inst["obj_id"][i])
+            writer.writerow(
+                [
+                    frames[i] if frames is not None else "",
+                    cls,
+                    class_names.get(cls, str(cls)),
+                    *(f"{float(inst[k][i]):.6f}" for k in ("add", "adds", "add_s", "depth_add")),
+                ]
+            )
+
+    if baseline is not None:
+        paths["comparison"] = out / "comparison.md"
+        _atomic_write_text(
+            paths["comparison"], comparison_markdown(results["all"], baseline["all"])
+        )
+    if figure is not None:
+        paths["accuracy_curve"] = out / "accuracy_curve.png"
+        figure.savefig(paths["accuracy_curve"], dpi=120, bbox_inches="tight")
+    return paths

@@ -1,0 +1,187 @@
+"""Pose prediction on unlabeled frames in the DTTD-Mobile layout (no ``object_poses``).
+
+Input: ``<frames_dir>/data/<frame>_{color.jpg,depth.png,label.png,meta.json}`` with ``meta``
+holding ``intrinsic`` and ``objects`` (ids on disk), ``<frames_dir>/objects/<name>/points.xyz``
+and ``<frames_dir>/config/objectids.csv``. Output, under ``output_dir``: ``poses.json`` (per
+frame and object: ``R`` 3x3, ``t`` metres, the 4x4 ``pose`` object -> camera, ``confidence``) and,
+with ``overlays``, ``overlays/<frame>.png``: the model points projected with the predicted poses
+and each object's axes (x red, y green, z blue) drawn over the RGB.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import default_collate
+
+from dttd.data.dttd_mobile import frame_paths, read_objectids
+from dttd.data.instances import (
+    CropData,
+    DatasetError,
+    build_sample,
+    crop_box,
+    load_points_xyz,
+    mask_bbox,
+    read_image,
+    subset_model_points,
+)
+
+__all__ = ["draw_overlay", "find_frames", "predict_frames"]
+
+_COLOURS = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48),
+            (145, 30, 180), (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 190)]  # fmt: skip
+
+
+def find_frames(frames_dir: Path, frames_list: str | os.PathLike | None = None) -> list[str]:
+    """Frame ids (``scene/data/00001``) from a list file, or every ``*_meta.json`` found."""
+    if frames_list is not None:
+        path = Path(frames_list)
+        path = path if path.is_absolute() else frames_dir / path
+        lines = path.read_text().splitlines()
+        return [ln.strip() for ln in lines if ln.strip()]
+    metas = sorted((frames_dir / "data").rglob("*_meta.json"))
+    return [str(p.relative_to(frames_dir / "data"))[: -len("_meta.json")] for p in metas]
+
+
+def _project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    z = np.clip(points[:, 2:3], 1e-6, None)
+    return (points[:, :2] / z) * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]])
+
+
+def draw_overlay(
+    rgb: np.ndarray,
+    K: np.ndarray,
+    predictions: list[dict[str, Any]],
+    model_points: Mapping[int, np.ndarray],
+) -> np.ndarray:
+    """RGB ``(H, W, 3)`` uint8 with each prediction's model points and axes drawn on it."""
+    canvas = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    scale = max(1, round(max(rgb.shape[:2]) / 640))
+    for i, pred in enumerate(predictions):
+        R, t = np.asarray(pred["R"]), np.asarray(pred["t"])
+        pts = model_points[pred["id"]]
+        colour = _COLOURS[i % len(_COLOURS)][::-1]
+        for u, v in _project(pts @ R.T + t, K).round().astype(int):
+            if 0 <= v < canvas.shape[0] and 0 <= u < canvas.shape[1]:
+                cv2.circle(canvas, (int(u), int(v)), scale, colour, -1)
+        length = float(np.linalg.norm(pts.max(0) - pts.min(0))) / 2
+        axes = np.vstack([np.zeros(3), np.eye(3) * length]) @ R.T + t
+        (o, x, y, z) = _project(axes, K).round().astype(int)
+        for end, axis_colour in ((x, (0, 0, 255)), (y, (0, 255, 0)), (z, (255, 0, 0))):
+            cv2.line(canvas, tuple(map(int, o)), tuple(map(int, end)), axis_colour, 2 * scale)
+        cv2.putText(canvas, pred["name"], tuple(map(int, o)), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.4 * scale, colour, scale)  # fmt: skip
+    return cv2.cvtColor(canvas, cv2.COLOR_BGR2RGB)
+
+
+@torch.inference_mode()
+def predict_frames(
+    module,
+    *,
+    frames_dir: str | os.PathLike,
+    frames_list: str | os.PathLike | None,
+    data_cfg: Mapping[str, Any],
+    output_dir: str | os.PathLike,
+    overlays: bool = True,
+    min_valid_pixels: int | None = None,
+) -> dict[str, Any]:
+    """Predict every listed object of every frame; write ``poses.json`` (+ overlays).
+
+    ``module`` is a built DTTDLitModule with loaded weights; ``data_cfg`` gives the model's input
+    settings (``num_points``, ``crop_size``, ``num_model_points``, ``min_valid_pixels``).
+    Objects whose mask holds too few pixels with depth are listed with ``"skipped"``.
+    """
+    root = Path(frames_dir)
+    out = Path(output_dir)
+    if not (root / "data").is_dir():
+        raise DatasetError(f"{root}: not a DTTD-Mobile layout (no data/ directory)")
+    frames = find_frames(root, frames_list)
+    if not frames:
+        raise DatasetError(f"{root}: no frames (*_meta.json) found")
+    names = read_objectids(root / "config" / "objectids.csv")
+    num_points, crop_size = int(data_cfg["num_points"]), int(data_cfg["crop_size"])
+    num_model = int(data_cfg.get("num_model_points", 500))
+    min_pixels = int(min_valid_pixels or data_cfg.get("min_valid_pixels", 50))
+    full_points: dict[int, np.ndarray] = {}
+    module.eval()
+    net = module.net
+    device = next(net.parameters()).device
+    rng = np.random.default_rng(0)  # fixed: the same frames always give the same predictions
+    results: dict[str, Any] = {}
+    if overlays:
+        (out / "overlays").mkdir(parents=True, exist_ok=True)
+    for frame in frames:
+        paths = frame_paths(root, frame)
+        meta = json.loads(paths["meta"].read_text())
+        K = np.asarray(meta["intrinsic"], dtype=np.float64)
+        rgb = read_image(paths["color"], channels=3)
+        depth_m = read_image(paths["depth"], dtype=np.uint16).astype(np.float32) / 1000.0
+        label = read_image(paths["label"])
+        samples, entries = [], []
+        for obj in meta["objects"]:
+            obj = int(obj)
+            entry: dict[str, Any] = {"id": obj, "name": names.get(obj, str(obj))}
+            entries.append(entry)
+            mask = label == obj
+            if int((mask & (depth_m > 0)).sum()) < min_pixels:
+                entry["skipped"] = "too few mask pixels with depth"
+                continue
+            if obj not in full_points:
+                full_points[obj] = load_points_xyz(root / "objects" / entry["name"] / "points.xyz")
+            r0, r1, c0, c1 = crop_box(mask_bbox(mask), *mask.shape)
+            crop = CropData(
+                rgb=rgb[r0:r1, c0:c1], depth_m=depth_m[r0:r1, c0:c1], mask=mask[r0:r1, c0:c1],
+                box=(r0, r1, c0, c1),
+            )  # fmt: skip
+            samples.append(
+                build_sample(
+                    crop,
+                    K=K,
+                    R=np.eye(3),  # no ground truth: a placeholder the network never reads
+                    t=np.zeros(3),
+                    obj_id=obj - 1,
+                    model_points=subset_model_points(full_points[obj], num_model, seed=obj),
+                    frame=frame,
+                    num_points=num_points,
+                    crop_size=crop_size,
+                    rng=rng,
+                )
+            )
+            entry["_index"] = len(samples) - 1
+        if samples:
+            batch = default_collate(samples)
+            out_net = net(
+                batch["rgb"].to(device),
+                batch["points"].to(device),
+                batch["choose"].to(device),
+                batch["obj_id"].to(device),
+            )
+            R, t, conf = net.select_pose(out_net)
+            for entry in entries:
+                i = entry.pop("_index", None)
+                if i is None:
+                    continue
+                pose = np.eye(4)
+                pose[:3, :3], pose[:3, 3] = R[i].double().cpu().numpy(), t[i].double().cpu().numpy()
+                entry.update(
+                    R=pose[:3, :3].tolist(),
+                    t=pose[:3, 3].tolist(),
+                    pose=pose.tolist(),
+                    confidence=float(conf[i]),
+                )
+        results[frame] = entries
+        if overlays:
+            drawn = [e for e in entries if "R" in e]
+            image = draw_overlay(rgb, K, drawn, full_points)
+            target = out / "overlays" / f"{frame.replace('/', '__')}.png"
+            cv2.imwrite(str(target), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "poses.json").write_text(json.dumps(results, indent=2) + "\n")
+    return {"frames": len(frames), "poses": str(out / "poses.json"), "results": results}

@@ -1,0 +1,143 @@
+"""CLI of the sweeps and reports (``make ablation`` / ``make ablation-tables`` call it).
+
+    python -m dttd.reports run [SWEEP ...] [--scale cpu|paper|tiny]   # run missing jobs, then report
+    python -m dttd.reports tables [SWEEP ...] [--scale ...]           # rebuild reports, run nothing
+    python -m dttd.reports estimate [SWEEP ...] [--scale ...]         # what `run` would do, how long
+    python -m dttd.reports multirun SWEEP [--scale ...]               # equivalent plain Hydra multiruns
+
+SWEEP is a name in ``sweeps/`` (default: all four) or a path. Sweep outputs go to
+``outputs/sweeps/<scale>/jobs/<key>/`` (``--root``), reports to ``reports/<scale>/``
+(``--reports``). ``-o KEY=VALUE`` adds a job override (part of the job's identity, e.g.
+``-o data.root=/data/DTTD_Mobile``); ``--set seed=0`` replaces a sweep's own override of that key
+(here: one seed instead of two); ``--runtime`` adds an override that does not change results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from dttd.reports.sweep import (
+    REPO,
+    RUNTIME_OVERRIDES,
+    SCALES,
+    SWEEPS_DIR,
+    RunOptions,
+    describe_job,
+    format_duration,
+    load_sweep,
+    multirun_commands,
+    plan_run,
+    replace_overrides,
+    run_jobs,
+)
+
+DEFAULT_SWEEPS = ("ablation_gff", "ablation_cdl", "ablation_fusion", "robustness_noise")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m dttd.reports", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    sub = p.add_subparsers(dest="command", required=True)
+    for name in ("run", "tables", "estimate", "multirun"):
+        s = sub.add_parser(name)
+        s.add_argument("sweeps", nargs="*", default=list(DEFAULT_SWEEPS))
+        s.add_argument("--scale", choices=sorted(SCALES), default="cpu")
+        s.add_argument("--root", type=Path, default=None, help="sweep outputs (jobs/<key>/)")
+        s.add_argument("--reports", type=Path, default=None, help="where tables/figures go")
+        s.add_argument("-o", "--override", action="append", default=[], dest="extra")
+        s.add_argument("--set", action="append", default=[], dest="replace")
+        s.add_argument("--data-dir", type=Path, default=None,
+                       help="where synthetic datasets are generated (paths.data_dir)")  # fmt: skip
+        s.add_argument("--no-figures", action="store_true")
+    run = sub.choices["run"]
+    run.add_argument("--runtime", action="append", default=[], help="result-neutral override")
+    run.add_argument("--launcher", default=None, help="Hydra launcher, e.g. submitit_slurm")
+    run.add_argument("--timeout", type=float, default=None, help="seconds per job")
+    run.add_argument("--threads", type=int, default=None, help="OMP threads per job")
+    return p
+
+
+def _paths(args) -> tuple[Path, Path, Path]:
+    root = args.root or REPO / "outputs" / "sweeps" / args.scale
+    reports = args.reports or REPO / "reports" / args.scale
+    data_dir = args.data_dir or REPO / "data"
+    return root, reports, data_dir
+
+
+def _runtime(args, data_dir: Path) -> tuple[str, ...]:
+    extra = [f"paths.data_dir={data_dir}"] if args.data_dir else []
+    # A user's --runtime logger=wandb replaces the default logger=csv (no repeated keys).
+    return tuple(replace_overrides(RUNTIME_OVERRIDES, [*extra, *getattr(args, "runtime", [])]))
+
+
+def _print_plan(plan, scale: str) -> None:
+    shared = {k: v for k, v in plan.shared.items() if len(v) > 1}
+    done = len(plan.jobs) - len(plan.todo) - len(plan.running)
+    running = f", {len(plan.running)} running in another runner" if plan.running else ""
+    print(f"{len(plan.jobs)} distinct jobs ({sum(len(v) for v in plan.shared.values())} table "
+          f"cells; {len(shared)} jobs serve several tables), {done} finished{running}, "
+          f"{len(plan.todo)} to run.")  # fmt: skip
+    if plan.datasets_to_generate:
+        print(f"{len(plan.datasets_to_generate)} synthetic datasets to generate: "
+              + ", ".join(plan.datasets_to_generate))  # fmt: skip
+    finish = time.strftime("%H:%M", time.localtime(time.time() + plan.estimate_seconds))
+    print(f"Estimate: {format_duration(plan.estimate_seconds)} at the {scale} scale "
+          f"({format_duration(plan.seconds_per_job)} per job, "
+          f"{format_duration(plan.seconds_per_dataset)} per new dataset; done ~{finish}).")  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    root, reports_dir, data_dir = _paths(args)
+    try:
+        specs = [load_sweep(name) for name in args.sweeps]
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if args.command == "multirun":
+        for spec in specs:
+            print(f"# {spec.name}: {spec.title}")
+            print("\n".join(multirun_commands(spec, args.scale, args.extra)))
+        return 0
+
+    from dttd.reports.report import build_reports, expand_all
+
+    print(f"Expanding {', '.join(s.name for s in specs)} at the {args.scale} scale "
+          f"(sweep files in {SWEEPS_DIR}) ...", flush=True)  # fmt: skip
+    try:
+        jobs, datasets = expand_all(specs, args.scale, root, extra=args.extra, replace=args.replace)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    plan = plan_run(jobs, datasets, root, args.scale, data_dir)
+    _print_plan(plan, args.scale)
+    if args.command == "estimate":
+        for job in plan.todo:
+            print(f"  to run: {describe_job(job)}  -> {root / 'jobs' / job.key}")
+        return 0
+    if args.command == "run" and plan.todo:
+        options = RunOptions(
+            runtime=_runtime(args, data_dir),
+            launcher=args.launcher,
+            timeout=args.timeout,
+            threads=args.threads,
+        )
+        run_jobs(plan, root, options, echo=lambda line: print(line, flush=True))
+    report = build_reports(specs, jobs, root, reports_dir, args.scale, figures=not args.no_figures)
+    print(f"Reports in {reports_dir} ({len(report.files)} files):")
+    for name, table in report.tables.items():
+        gaps = [row for row in table.rows if row.state != "done"]
+        print(f"  {name}: {len(table.rows)} rows" + (f", {len(gaps)} incomplete" if gaps else ""))
+    for name, reason in report.skipped.items():
+        print(f"  figure {name} not drawn: {reason}")
+    failed = [
+        r for r in report.tables.values() for row in r.rows if row.state in ("failed", "partial")
+    ]
+    return 1 if args.command == "run" and failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,93 @@
+"""PUBLISHED figures of the DTTDNet paper (DTTD-Mobile test set), as quoted in DESIGN.md section 5.
+
+These are data, not results of this code: the generated tables print them beside the measured
+figures, always under a "published" label. Keys of a row: ``add_auc``, ``adds_auc`` (x100),
+``add_lt_1cm``, ``adds_lt_1cm`` (percent).
+
+Reading of the paper's tables: the GFF table's "M8P4 + GFF" row equals the CDL table's "CDL on
+LiDAR depth" row, and the fusion table's m8p4 row equals the GFF table's M8P4 row, which suggests
+that the paper ran its GFF and fusion ablations with CDL on depth before switching to the CAD
+model. The sweeps here hold CDL on the CAD model (the final method) fixed in those tables, so a
+reader comparing a measured row with its published neighbour should keep that in mind.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+__all__ = [
+    "METRICS",
+    "PUBLISHED",
+    "PUBLISHED_DEPTH_ADD",
+    "PUBLISHED_MAIN_COMPARISON",
+    "PUBLISHED_SOURCE",
+    "published_row",
+]
+
+PUBLISHED_SOURCE = "DTTDNet paper, DTTD-Mobile test set (real iPhone 14 Pro data)"
+
+#: The paper tables' columns: (key in a PoseMetrics block, header).
+METRICS: tuple[tuple[str, str], ...] = (
+    ("add_auc", "ADD AUC"),
+    ("adds_auc", "ADD-S AUC"),
+    ("add_lt_1cm", "ADD <1cm"),
+    ("adds_lt_1cm", "ADD-S <1cm"),
+)
+
+
+def _row(add_auc: float, adds_auc: float, add_lt_1cm: float, adds_lt_1cm: float) -> dict:
+    return {
+        "add_auc": add_auc,
+        "adds_auc": adds_auc,
+        "add_lt_1cm": add_lt_1cm,
+        "adds_lt_1cm": adds_lt_1cm,
+    }
+
+
+#: table -> published row key -> figures. Row keys are what sweep files name in ``published:``.
+PUBLISHED: dict[str, dict[str, dict[str, float]]] = {
+    "gff": {
+        "M8P4": _row(72.03, 86.44, 19.86, 70.50),
+        "M8P4 + GFF": _row(73.31, 87.82, 24.35, 66.16),
+    },
+    "cdl": {
+        "M8P4+GFF, CDL on LiDAR depth": _row(73.31, 87.82, 24.35, 66.16),
+        "M8P4+GFF, CDL on CAD model": _row(73.99, 88.10, 25.85, 67.75),
+    },
+    "fusion": {
+        "m2p1": _row(70.73, 85.42, 22.91, 67.75),
+        "m2p2": _row(71.37, 86.69, 15.74, 64.44),
+        "m2p4": _row(72.06, 86.37, 19.57, 68.37),
+        "m4p2": _row(71.76, 88.23, 20.01, 69.03),
+        "m8p4": _row(72.03, 86.44, 19.86, 70.50),
+    },
+}
+
+#: Main comparison, average over the 18 DTTD-Mobile objects: method -> (ADD AUC, ADD-S AUC).
+PUBLISHED_MAIN_COMPARISON: dict[str, tuple[float, float]] = {
+    "DenseFusion": (69.67, 85.88),
+    "MegaPose-RGBD": (49.02, 62.44),
+    "ES6D": (13.25, 37.38),
+    "BundleSDF": (46.86, 55.74),
+    "DTTDNet": (73.99, 88.10),
+}
+
+#: Mean depth-ADD (metres) of the real datasets, for reference lines in the robustness plots.
+PUBLISHED_DEPTH_ADD: dict[str, float] = {"YCB-Video": 0.009, "DTTD-Mobile": 0.239}
+
+
+def published_row(table: str | None, row: str | None) -> Mapping[str, float] | None:
+    """The published figures of ``row`` in ``table``, or ``None`` when the paper has none.
+
+    Raises ``KeyError`` for a table or row name that is not in :data:`PUBLISHED` (a typo in a
+    sweep file must not silently drop the published column).
+    """
+    if table is None or row is None:
+        return None
+    if table not in PUBLISHED:
+        raise KeyError(f"no published table {table!r}; known: {sorted(PUBLISHED)}")
+    if row not in PUBLISHED[table]:
+        raise KeyError(
+            f"no published row {row!r} in table {table!r}; known: {sorted(PUBLISHED[table])}"
+        )
+    return PUBLISHED[table][row]

@@ -1,0 +1,673 @@
+"""Sweep files -> jobs -> runs: expansion, job keys (deduplication and reuse), the runner.
+
+A sweep file (``sweeps/<name>.yaml``) names a paper table and its rows; every row is a list of
+Hydra overrides, and the file's common ``overrides`` may sweep values with Hydra's own syntax
+(``seed=0,1``, ``data.synthetic.lidar.strength=0.03,1.0``). One job = one row crossed with one
+value of every swept override, plus the scale preset (``experiment=...``).
+
+Job identity is the job's **composed config** (Hydra compose API) with everything that does not
+change the result removed (paths, logger, console extras, progress bar, the top-level ``gff``
+flag that ``model.gff`` already carries): its hash is the job key, and the job runs in
+``<root>/jobs/<key>/``. So ``+gff=false`` and no ``gff`` at all, or an explicit default such as
+``data.synthetic.lidar.strength=1.0``, give the same job, and a job shared by several tables runs
+once. A job is finished when ``<root>/jobs/<key>/test/metrics.json`` exists; re-running a sweep
+skips finished jobs and resumes interrupted ones from their ``last.ckpt``.
+
+Composing costs about a second per job, so keys are cached in ``<root>/job_keys.json``, keyed by
+a hash of ``conf/`` and the config schemas: any config change recomputes them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+__all__ = [
+    "SCALES",
+    "Job",
+    "RowSpec",
+    "RunOptions",
+    "SweepSpec",
+    "compose_job_config",
+    "compose_job_configs",
+    "expand",
+    "job_dir",
+    "job_status",
+    "load_sweep",
+    "multirun_commands",
+    "run_jobs",
+    "unique_jobs",
+]
+
+REPO = Path(__file__).resolve().parents[3]
+CONF_DIR = REPO / "conf"
+SWEEPS_DIR = REPO / "sweeps"
+TRAIN_SCRIPT = REPO / "src" / "train.py"
+
+#: Scale name -> the overrides that select it (part of every job's identity).
+SCALES: dict[str, tuple[str, ...]] = {
+    "cpu": ("experiment=ablation_cpu",),
+    "paper": ("experiment=paper",),
+    "tiny": ("experiment=tiny",),
+}
+
+#: Overrides added to every launched job that do not change its result (not part of the key).
+RUNTIME_OVERRIDES: tuple[str, ...] = ("logger=csv", "callbacks.progress_bar.refresh_rate=0")
+
+#: Config keys that do not change a job's result, removed before hashing.
+_IGNORED_KEYS = ("hydra", "paths", "logger", "extras", "task_name", "tags", "gff", "ckpt_path")
+_IGNORED_CALLBACKS = ("progress_bar", "model_summary")
+
+#: Seconds per job for the up-front estimate, until this sweep root has timings of its own.
+#: cpu: ablation_cpu job (m8p4+GFF, 3 epochs) on the 2-core development machine, 105 s of CPU
+#: time with one thread (231 s wall while other work shared the cores); tiny: a tiny job there.
+#: paper: a guess for one GPU (100 epochs of DTTD-Mobile), refined by the first finished job.
+MEASURED_JOB_SECONDS: dict[str, float] = {"cpu": 110.0, "tiny": 20.0, "paper": 6 * 3600.0}
+#: Seconds to generate one synthetic dataset at each scale (the first job on it pays them):
+#: cpu: 290 frames of 320x240 in about 20 s with 2 workers.
+MEASURED_DATASET_SECONDS: dict[str, float] = {"cpu": 25.0, "tiny": 5.0, "paper": 600.0}
+
+
+# --------------------------------------------------------------------------------------------
+# Sweep files
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RowSpec:
+    """One table row: a label, the key of its published figures (or None), its overrides."""
+
+    label: str
+    overrides: tuple[str, ...] = ()
+    published: str | None = None
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A parsed sweep file (see ``sweeps/README.md`` for the format)."""
+
+    name: str
+    title: str
+    rows: tuple[RowSpec, ...]
+    overrides: tuple[str, ...] = ()
+    published_table: str | None = None
+    per_object: bool = True
+    path: Path | None = None
+
+
+def load_sweep(path_or_name: str | os.PathLike) -> SweepSpec:
+    """Read ``sweeps/<name>.yaml`` (or a path). Raises ``ValueError`` naming what is wrong."""
+    path = Path(path_or_name)
+    if not path.suffix:
+        path = SWEEPS_DIR / f"{path_or_name}.yaml"
+    if not path.is_file():
+        known = sorted(p.stem for p in SWEEPS_DIR.glob("*.yaml"))
+        raise ValueError(f"no sweep file {path} (sweeps in {SWEEPS_DIR}: {known})")
+    raw = yaml.safe_load(path.read_text()) or {}
+    unknown = set(raw) - {"name", "title", "published", "overrides", "rows", "per_object"}
+    if unknown:
+        raise ValueError(f"{path}: unknown keys {sorted(unknown)}")
+    if not raw.get("rows"):
+        raise ValueError(f"{path}: a sweep needs a non-empty 'rows' list")
+    rows = []
+    for i, row in enumerate(raw["rows"]):
+        if not isinstance(row, Mapping) or "label" not in row:
+            raise ValueError(f"{path}: rows[{i}] needs a 'label'")
+        rows.append(
+            RowSpec(
+                label=str(row["label"]),
+                overrides=tuple(str(o) for o in row.get("overrides") or ()),
+                published=row.get("published"),
+            )
+        )
+    labels = [r.label for r in rows]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"{path}: row labels must be unique, got {labels}")
+    return SweepSpec(
+        name=str(raw.get("name", path.stem)),
+        title=str(raw.get("title", path.stem)),
+        rows=tuple(rows),
+        overrides=tuple(str(o) for o in raw.get("overrides") or ()),
+        published_table=raw.get("published"),
+        per_object=bool(raw.get("per_object", True)),
+        path=path,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Expansion
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Job:
+    """One training run of a sweep.
+
+    ``params`` are the swept values other than the seed, as ``(key, value)`` pairs in sweep-file
+    order (e.g. ``(("data.synthetic.lidar.strength", "0.25"),)``); ``overrides`` is the full
+    override list that defines the job (scale preset first).
+    """
+
+    sweep: str
+    row: str
+    params: tuple[tuple[str, str], ...]
+    seed: str | None
+    overrides: tuple[str, ...]
+    key: str = ""
+
+
+def _split_sweeps(overrides: Sequence[str]) -> list[list[str]]:
+    """Each override as the list of its single-valued forms (one element unless it sweeps)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parsed = OverridesParser.create().parse_overrides(list(overrides))
+    choices = []
+    for text, o in zip(overrides, parsed):
+        if o.is_sweep_override():
+            choices.append([f"{o.get_key_element()}={v}" for v in o.sweep_string_iterator()])
+        else:
+            choices.append([text])
+    return choices
+
+
+def _key_of(override: str) -> str:
+    return override.split("=", 1)[0].lstrip("~+")
+
+
+def _value_of(override: str) -> str:
+    return override.split("=", 1)[1] if "=" in override else ""
+
+
+def replace_overrides(
+    base: Sequence[str], replacements: Sequence[str], append: bool = True
+) -> list[str]:
+    """``base`` with every override whose key a replacement names swapped for the replacement
+    (in place); replacements for keys not in ``base`` are appended (unless ``append=False``)."""
+    by_key = {_key_of(r): r for r in replacements}
+    out = [by_key.pop(_key_of(o), o) if _key_of(o) in by_key else o for o in base]
+    return out + list(by_key.values()) if append else out
+
+
+def job_overrides(
+    spec: SweepSpec,
+    row: RowSpec,
+    scale: str,
+    extra: Sequence[str] = (),
+    replace: Sequence[str] = (),
+) -> list[str]:
+    """A row's override list, without repeated keys: the scale preset and the user's ``extra``
+    overrides first, then the sweep's common overrides (with ``replace`` swapped in), then the
+    row's; a later one of the same key replaces an earlier one (a sweep file that pins
+    ``data.root=null`` keeps it whatever ``extra`` says)."""
+    common = replace_overrides(spec.overrides, replace, append=False)
+    return replace_overrides(replace_overrides([*SCALES[scale], *extra], common), row.overrides)
+
+
+def expand(
+    spec: SweepSpec, scale: str, *, extra: Sequence[str] = (), replace: Sequence[str] = ()
+) -> list[Job]:
+    """The jobs of ``spec`` at ``scale``, rows in file order, then swept values in order.
+
+    ``extra`` overrides go to every job (e.g. ``data.root=...``); ``replace`` swaps the sweep's
+    own overrides of the same key (e.g. ``seed=0`` runs one seed of a two-seed sweep) and is
+    ignored by a sweep that has no override of that key.
+    """
+    if scale not in SCALES:
+        raise ValueError(f"unknown scale {scale!r}; choose from {sorted(SCALES)}")
+    jobs = []
+    for row in spec.rows:
+        overrides = job_overrides(spec, row, scale, extra, replace)
+        swept = [i for i, c in enumerate(_split_sweeps(overrides)) if len(c) > 1]
+        for combo in itertools.product(*_split_sweeps(overrides)):
+            seed = next((_value_of(o) for o in combo if _key_of(o) == "seed"), None)
+            params = tuple(
+                (_key_of(combo[i]), _value_of(combo[i]))
+                for i in swept
+                if _key_of(combo[i]) != "seed"
+            )
+            jobs.append(Job(spec.name, row.label, params, seed, tuple(combo)))
+    return jobs
+
+
+def multirun_commands(spec: SweepSpec, scale: str, extra: Sequence[str] = ()) -> list[str]:
+    """The plain Hydra multirun command lines equivalent to ``spec`` (one per row)."""
+    lines = []
+    for row in spec.rows:
+        args = job_overrides(spec, row, scale, extra)
+        lines.append("python src/train.py -m " + " ".join(_shell_quote(a) for a in args))
+    return lines
+
+
+def _shell_quote(arg: str) -> str:
+    return f"'{arg}'" if any(c in arg for c in " ,()[]{}*$") else arg
+
+
+# --------------------------------------------------------------------------------------------
+# Job keys
+# --------------------------------------------------------------------------------------------
+_PATH_PLACEHOLDERS = {
+    "root_dir": "<root>",
+    "data_dir": "<data>",
+    "log_dir": "<logs>",
+    "output_dir": "<job>",
+    "work_dir": "<cwd>",
+}
+
+
+def compose_job_configs(overrides_list: Sequence[Sequence[str]]) -> list[Any]:
+    """The composed train configs of several override lists (paths filled with placeholders).
+
+    One Hydra initialisation serves all of them (it dominates the cost of a compose).
+    """
+    from hydra import compose, initialize_config_dir
+    from omegaconf import open_dict
+
+    import dttd.lit.config  # noqa: F401  (registers the schemas and resolvers)
+
+    configs = []
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        for overrides in overrides_list:
+            job_overrides = [o for o in overrides if not _key_of(o).startswith("hydra")]
+            cfg = compose("train", overrides=job_overrides)
+            with open_dict(cfg):
+                for key, value in _PATH_PLACEHOLDERS.items():
+                    cfg.paths[key] = value
+            configs.append(cfg)
+    return configs
+
+
+def compose_job_config(overrides: Sequence[str]) -> Any:
+    """The composed train config of one override list (see :func:`compose_job_configs`)."""
+    return compose_job_configs([overrides])[0]
+
+
+def identity_of(cfg: Any) -> dict:
+    """The part of a composed config that determines a job's result, as plain Python.
+
+    Resolved first, so ``model.gff`` (``${oc.select:gff,false}``) keeps what the dropped
+    top-level ``gff`` flag said.
+    """
+    from omegaconf import OmegaConf
+
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    for key in _IGNORED_KEYS:
+        plain.pop(key, None)
+    for key in _IGNORED_CALLBACKS:
+        (plain.get("callbacks") or {}).pop(key, None)
+    return plain
+
+
+def _hash(obj: Any, n: int = 12) -> str:
+    text = json.dumps(obj, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:n]
+
+
+def config_fingerprint() -> str:
+    """Hash of everything that shapes a composed config: ``conf/**`` and the schema module."""
+    h = hashlib.sha256()
+    files = [*sorted(CONF_DIR.rglob("*.yaml")), REPO / "src" / "dttd" / "lit" / "config.py"]
+    for path in files:
+        h.update(str(path.relative_to(REPO)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _synthetic_dataset_name(cfg: Any) -> str | None:
+    """``synthetic-<hash>`` of a composed config's generated dataset (None for real data)."""
+    from omegaconf import OmegaConf
+
+    if cfg.data.get("source") != "synthetic" or cfg.data.get("root"):
+        return None
+    from dttd.data.synthetic import SyntheticConfig, config_hash
+
+    synthetic = OmegaConf.to_container(cfg.data.synthetic, resolve=True)
+    return f"synthetic-{config_hash(SyntheticConfig.from_dict(synthetic))}"
+
+
+def _composes(overrides: Sequence[str]) -> bool:
+    try:
+        compose_job_config(overrides)
+    except Exception:
+        return False
+    return True
+
+
+class KeyCache:
+    """``overrides -> (job key, dataset name)``, persisted in ``<root>/job_keys.json``."""
+
+    def __init__(self, root: Path | None):
+        self.path = None if root is None else Path(root) / "job_keys.json"
+        self.fingerprint = config_fingerprint()
+        self.entries: dict[str, list] = {}
+        if self.path is not None and self.path.is_file():
+            try:
+                stored = json.loads(self.path.read_text())
+            except json.JSONDecodeError:
+                stored = {}
+            if stored.get("fingerprint") == self.fingerprint:
+                self.entries = stored.get("entries", {})
+
+    def lookup_many(self, overrides_list: Sequence[Sequence[str]]) -> list[tuple[str, str | None]]:
+        """``(job key, synthetic dataset name or None)`` of each override list."""
+        names = [json.dumps(list(o)) for o in overrides_list]
+        new = list(dict.fromkeys(n for n in names if n not in self.entries))
+        try:
+            configs = compose_job_configs([json.loads(n) for n in new])
+        except Exception as err:  # Hydra raises several types; all mean "this job cannot run"
+            failing = next((n for n in new if not _composes(json.loads(n))), new[0] if new else "")
+            raise ValueError(f"cannot compose the job {failing}: {err}") from err
+        for name, cfg in zip(new, configs):
+            self.entries[name] = [_hash(identity_of(cfg)), _synthetic_dataset_name(cfg)]
+        return [tuple(self.entries[n]) for n in names]
+
+    def save(self) -> None:
+        if self.path is None:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        payload = {"fingerprint": self.fingerprint, "entries": self.entries}
+        self.path.write_text(json.dumps(payload, indent=1) + "\n")
+
+
+def assign_keys(jobs: Sequence[Job], cache: KeyCache) -> tuple[list[Job], dict[str, str | None]]:
+    """``jobs`` with their keys filled in, and ``key -> synthetic dataset name``."""
+    keyed, datasets = [], {}
+    for job, (key, dataset) in zip(jobs, cache.lookup_many([j.overrides for j in jobs])):
+        keyed.append(Job(job.sweep, job.row, job.params, job.seed, job.overrides, key))
+        datasets[key] = dataset
+    cache.save()
+    return keyed, datasets
+
+
+def unique_jobs(jobs: Iterable[Job]) -> list[Job]:
+    """The first job of every key, in order (a job shared by several tables runs once)."""
+    seen: dict[str, Job] = {}
+    for job in jobs:
+        seen.setdefault(job.key, job)
+    return list(seen.values())
+
+
+# --------------------------------------------------------------------------------------------
+# Job directories and status
+# --------------------------------------------------------------------------------------------
+def job_dir(root: str | os.PathLike, key: str) -> Path:
+    return Path(root) / "jobs" / key
+
+
+@dataclass
+class JobStatus:
+    """``state``: done | failed | incomplete | missing; ``detail``: where to look."""
+
+    state: str
+    detail: str = ""
+    seconds: float | None = None
+
+
+def job_status(directory: str | os.PathLike) -> JobStatus:
+    """What a job directory holds: finished results, a recorded failure, a partial run, nothing."""
+    d = Path(directory)
+    record = _read_record(d)
+    seconds = record.get("seconds")
+    if (d / "test" / "metrics.json").is_file():
+        return JobStatus("done", str(d / "test" / "metrics.json"), seconds)
+    if record.get("status") == "failed":
+        code = record.get("returncode")
+        return JobStatus("failed", f"exit {code}, see {d / 'runner.log'}", seconds)
+    if d.exists():
+        return JobStatus("incomplete", f"interrupted or running, see {d}", seconds)
+    return JobStatus("missing", "not run")
+
+
+def _read_record(d: Path) -> dict:
+    try:
+        return json.loads((d / "job.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def _write_record(d: Path, record: Mapping[str, Any]) -> None:
+    d.mkdir(parents=True, exist_ok=True)
+    tmp = d / ".job.json.tmp"
+    tmp.write_text(json.dumps(record, indent=2) + "\n")
+    os.replace(tmp, d / "job.json")
+
+
+# --------------------------------------------------------------------------------------------
+# Running
+# --------------------------------------------------------------------------------------------
+@dataclass
+class Plan:
+    """What a run will do: the unique jobs, which are finished, which datasets are missing."""
+
+    jobs: list[Job]
+    todo: list[Job]
+    running: list[Job]  # held by another live runner on this host
+    datasets_to_generate: list[str]
+    seconds_per_job: float
+    seconds_per_dataset: float
+    shared: dict[str, list[str]] = field(default_factory=dict)  # key -> "sweep: row" users
+
+    @property
+    def estimate_seconds(self) -> float:
+        return (
+            len(self.todo) * self.seconds_per_job
+            + len(self.datasets_to_generate) * self.seconds_per_dataset
+        )
+
+
+def _median(values: Sequence[float]) -> float | None:
+    values = sorted(values)
+    if not values:
+        return None
+    mid = len(values) // 2
+    return values[mid] if len(values) % 2 else 0.5 * (values[mid - 1] + values[mid])
+
+
+def plan_run(
+    all_jobs: Sequence[Job],
+    datasets: Mapping[str, str | None],
+    root: Path,
+    scale: str,
+    data_dir: Path,
+) -> Plan:
+    """Deduplicate, find the unfinished jobs and the datasets they will generate, estimate."""
+    jobs = unique_jobs(all_jobs)
+    shared: dict[str, list[str]] = {}
+    for job in all_jobs:
+        shared.setdefault(job.key, []).append(f"{job.sweep}: {job.row}")
+    unfinished = [j for j in jobs if job_status(job_dir(root, j.key)).state != "done"]
+    running = [j for j in unfinished if running_elsewhere(job_dir(root, j.key))]
+    todo = [j for j in unfinished if j not in running]
+    missing = []
+    for job in todo:
+        name = datasets.get(job.key)
+        if name and name not in missing and not _dataset_complete(data_dir / name):
+            missing.append(name)
+    measured = _median(finished_job_seconds(root))
+    return Plan(
+        jobs=jobs,
+        todo=todo,
+        running=running,
+        datasets_to_generate=missing,
+        seconds_per_job=measured or MEASURED_JOB_SECONDS[scale],
+        seconds_per_dataset=MEASURED_DATASET_SECONDS[scale],
+        shared=shared,
+    )
+
+
+def finished_job_seconds(root: Path) -> list[float]:
+    """Recorded run times of every finished job under ``root`` (one root = one scale), also of
+    jobs no sweep uses any more: the best guide to how long the next job takes here."""
+    seconds = []
+    for record_path in sorted(Path(root).glob("jobs/*/job.json")):
+        status = job_status(record_path.parent)
+        if status.state == "done" and status.seconds:
+            seconds.append(float(status.seconds))
+    return seconds
+
+
+def running_elsewhere(directory: Path) -> bool:
+    """True while another live runner on this host is running the job in ``directory`` (two
+    ``make ablation`` at once then share the work instead of running a job twice)."""
+    record = _read_record(directory)
+    pid = record.get("runner_pid")
+    if record.get("status") != "running" or not pid or pid == os.getpid():
+        return False
+    if record.get("host") != socket.gethostname():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except (ProcessLookupError, PermissionError, ValueError):
+        return False
+    return True
+
+
+def _dataset_complete(root: Path) -> bool:
+    try:
+        return bool(json.loads((root / "generator_config.json").read_text()).get("complete"))
+    except (OSError, json.JSONDecodeError):
+        return False
+
+
+def format_duration(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    minutes, secs = divmod(round(seconds), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}h{minutes:02d}m" if hours else f"{minutes}m{secs:02d}s"
+
+
+def describe_job(job: Job) -> str:
+    params = " ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in job.params)
+    seed = f" seed={job.seed}" if job.seed is not None else ""
+    return f"{job.sweep}: {job.row}{' ' + params if params else ''}{seed}"
+
+
+def launch_command(
+    job: Job,
+    directory: Path,
+    runtime: Sequence[str] = RUNTIME_OVERRIDES,
+    launcher: str | None = None,
+) -> list[str]:
+    """The ``src/train.py`` command line of ``job`` (resuming from ``last.ckpt`` if present).
+
+    With a Hydra ``launcher`` (e.g. ``submitit_slurm``) the job runs as a one-job multirun whose
+    output directory is still ``directory``, so the same reuse rules hold on a cluster.
+    """
+    command = [sys.executable, str(TRAIN_SCRIPT)]
+    if launcher:
+        command.append("-m")
+    command += [*job.overrides, *runtime]
+    last = directory / "checkpoints" / "last.ckpt"
+    if last.is_file():
+        command.append(f"ckpt_path={last}")
+    if launcher:
+        command += [
+            f"hydra/launcher={launcher}",
+            f"hydra.sweep.dir={directory}",
+            "hydra.sweep.subdir=.",
+        ]
+    else:
+        command.append(f"hydra.run.dir={directory}")
+    return command
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How jobs are launched (none of it changes a job's key)."""
+
+    runtime: tuple[str, ...] = RUNTIME_OVERRIDES
+    launcher: str | None = None
+    timeout: float | None = None
+    threads: int | None = None  # OMP/torch threads per job (None: torch's default)
+
+
+def run_job(job: Job, root: Path, options: RunOptions = RunOptions()) -> JobStatus:
+    """Run one job to completion in ``<root>/jobs/<key>/``; its output goes to ``runner.log``."""
+    directory = job_dir(root, job.key)
+    directory.mkdir(parents=True, exist_ok=True)
+    command = launch_command(job, directory, options.runtime, options.launcher)
+    record = {
+        "key": job.key,
+        "sweep": job.sweep,
+        "row": job.row,
+        "params": dict(job.params),
+        "seed": job.seed,
+        "overrides": list(job.overrides),
+        "command": command,
+        "status": "running",
+        "runner_pid": os.getpid(),
+        "host": socket.gethostname(),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    _write_record(directory, record)
+    start = time.perf_counter()
+    env = {**os.environ, "WANDB_MODE": os.environ.get("WANDB_MODE", "offline")}
+    if options.threads:
+        env["OMP_NUM_THREADS"] = str(options.threads)
+    with open(directory / "runner.log", "a", encoding="utf-8") as log:
+        log.write(f"$ {' '.join(command)}\n")
+        log.flush()
+        try:
+            proc = subprocess.run(
+                command,
+                cwd=REPO,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=env,
+                timeout=options.timeout,
+            )
+            returncode = proc.returncode
+        except subprocess.TimeoutExpired:
+            log.write(f"\nkilled by the sweep runner after {options.timeout} s\n")
+            returncode = -9
+    seconds = round(time.perf_counter() - start, 1)
+    finished = (directory / "test" / "metrics.json").is_file()
+    record.update(
+        status="done" if returncode == 0 and finished else "failed",
+        returncode=returncode,
+        seconds=seconds,
+        finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    )
+    _write_record(directory, record)
+    return job_status(directory)
+
+
+def run_jobs(
+    plan: Plan,
+    root: Path,
+    options: RunOptions = RunOptions(),
+    echo: Callable[[str], None] = print,
+) -> dict[str, JobStatus]:
+    """Run ``plan.todo`` one after the other, printing progress and a running ETA.
+
+    A failing job is recorded and the sweep goes on: the tables mark it as failed.
+    """
+    results: dict[str, JobStatus] = {}
+    total = len(plan.todo)
+    per_job = plan.seconds_per_job
+    durations: list[float] = []
+    started = time.perf_counter()
+    for i, job in enumerate(plan.todo, start=1):
+        echo(f"[{i}/{total}] {describe_job(job)}  -> jobs/{job.key}")
+        status = run_job(job, root, options)
+        results[job.key] = status
+        if status.seconds:
+            durations.append(status.seconds)
+        per_job = _median(durations) or per_job
+        remaining = (total - i) * per_job
+        elapsed = time.perf_counter() - started
+        detail = "" if status.state == "done" else f" ({status.detail})"
+        echo(
+            f"      {status.state}{detail} in {format_duration(status.seconds or 0)}; "
+            f"elapsed {format_duration(elapsed)}, about {format_duration(remaining)} left"
+        )
+    return results

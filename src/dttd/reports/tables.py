@@ -1,0 +1,545 @@
+"""Sweep outputs -> paper-style tables (Markdown, LaTeX, CSV), published figures alongside.
+
+Input: the jobs of a sweep (``dttd.reports.sweep.expand``) and their run directories, which hold
+what every training run writes (docs/ARCHITECTURE.md, "Run outputs"): ``test/metrics.json``,
+``test/per_object.json``, ``config_resolved.yaml``. One table row = one sweep row crossed with
+one value of every swept override other than the seed; its cells are the mean and sample std
+(ddof 1) over the seeds that finished. A failed, interrupted or missing job never disappears:
+its row says so (with the file to look at), and the other jobs' figures stay.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from dttd.reports.published import (
+    METRICS,
+    PUBLISHED_MAIN_COMPARISON,
+    PUBLISHED_SOURCE,
+    published_row,
+)
+from dttd.reports.sweep import Job, JobStatus, SweepSpec, job_dir, job_status
+
+__all__ = [
+    "JobResult",
+    "PerObjectTable",
+    "Table",
+    "TableRow",
+    "build_per_object_table",
+    "build_table",
+    "collect",
+    "write_table_files",
+]
+
+#: Worst state first: the state a row shows when none of its seeds finished.
+_STATE_ORDER = ("failed", "incomplete", "missing")
+
+
+# --------------------------------------------------------------------------------------------
+# Reading job outputs
+# --------------------------------------------------------------------------------------------
+@dataclass
+class JobResult:
+    """One job with what its directory holds (``metrics``/``config`` are None unless done)."""
+
+    job: Job
+    directory: Path
+    status: JobStatus
+    metrics: dict | None = None
+    config: dict | None = None
+    per_object: list | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.status.state == "done" and self.metrics is not None
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def read_job(job: Job, root: str | os.PathLike) -> JobResult:
+    """The status and outputs of ``job`` under ``root``; unreadable metrics count as failed."""
+    directory = job_dir(root, job.key)
+    status = job_status(directory)
+    result = JobResult(job, directory, status)
+    if status.state != "done":
+        return result
+    metrics = _read_json(directory / "test" / "metrics.json")
+    if not isinstance(metrics, dict) or "all" not in metrics:
+        result.status = JobStatus("failed", f"unreadable {directory / 'test' / 'metrics.json'}")
+        return result
+    result.metrics = metrics
+    result.per_object = _read_json(directory / "test" / "per_object.json")
+    try:
+        result.config = yaml.safe_load((directory / "config_resolved.yaml").read_text())
+    except (OSError, yaml.YAMLError):
+        result.config = None
+    return result
+
+
+def collect(jobs: Sequence[Job], root: str | os.PathLike) -> list[JobResult]:
+    """:func:`read_job` for every job (a job shared by tables is read once per use)."""
+    return [read_job(job, root) for job in jobs]
+
+
+# --------------------------------------------------------------------------------------------
+# Statistics
+# --------------------------------------------------------------------------------------------
+def mean_std(values: Sequence[float]) -> tuple[float | None, float | None]:
+    """Mean and sample std (ddof 1; None for fewer than 2 values) of the finite values."""
+    finite = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    if not finite:
+        return None, None
+    mean = sum(finite) / len(finite)
+    if len(finite) < 2:
+        return mean, None
+    var = sum((v - mean) ** 2 for v in finite) / (len(finite) - 1)
+    return mean, math.sqrt(var)
+
+
+@dataclass
+class TableRow:
+    """One row of a table: its label, swept values, published figures, and its jobs."""
+
+    label: str
+    params: tuple[tuple[str, str], ...]
+    published: Mapping[str, float] | None
+    results: list[JobResult] = field(default_factory=list)
+
+    @property
+    def finished(self) -> list[JobResult]:
+        return [r for r in self.results if r.done]
+
+    def stat(self, key: str, block: str = "all") -> tuple[float | None, float | None]:
+        return mean_std([(r.metrics.get(block) or {}).get(key) for r in self.finished])
+
+    @property
+    def state(self) -> str:
+        """done (every seed), partial (some), or the worst state of its unfinished jobs."""
+        if self.results and len(self.finished) == len(self.results):
+            return "done"
+        if self.finished:
+            return "partial"
+        states = [r.status.state for r in self.results]
+        return next((s for s in _STATE_ORDER if s in states), "missing")
+
+    def status_text(self) -> str:
+        """``2/2 seeds`` plus one note per unfinished job (its state and where to look)."""
+        text = f"{len(self.finished)}/{len(self.results)} seeds"
+        notes = []
+        for r in self.results:
+            if r.done:
+                continue
+            seed = f"seed={r.job.seed}: " if r.job.seed is not None else ""
+            notes.append(f"{seed}{r.status.state} ({r.status.detail})")
+        return "; ".join([text, *notes])
+
+
+@dataclass
+class Table:
+    """A paper-style table of one sweep."""
+
+    name: str
+    title: str
+    param_keys: tuple[str, ...]
+    rows: list[TableRow]
+    has_published: bool
+    provenance: list[str]
+
+    @property
+    def show_depth_add(self) -> bool:
+        return any(row.stat("depth_add")[0] is not None for row in self.rows)
+
+
+def build_table(
+    spec: SweepSpec, results: Sequence[JobResult], root: str | os.PathLike = ""
+) -> Table:
+    """Group the results of ``spec``'s jobs into rows (file order) and describe their origin."""
+    rows: dict[tuple, TableRow] = {}
+    published_of = {r.label: r.published for r in spec.rows}
+    for result in results:
+        job = result.job
+        if job.sweep != spec.name:
+            continue
+        group = (job.row, job.params)
+        if group not in rows:
+            published = published_row(spec.published_table, published_of.get(job.row))
+            rows[group] = TableRow(job.row, job.params, published)
+        rows[group].results.append(result)
+    param_keys: list[str] = []
+    for row in rows.values():
+        for key, _ in row.params:
+            if key not in param_keys:
+                param_keys.append(key)
+    return Table(
+        name=spec.name,
+        title=spec.title,
+        param_keys=tuple(param_keys),
+        rows=list(rows.values()),
+        has_published=spec.published_table is not None,
+        provenance=provenance([r for r in results if r.job.sweep == spec.name], root),
+    )
+
+
+def _data_description(config: Mapping[str, Any]) -> str:
+    data = config.get("data") or {}
+    source = data.get("source", "?")
+    if source != "synthetic":
+        return f"{source} at {data.get('root')}"
+    syn = data.get("synthetic") or {}
+    lidar = syn.get("lidar") or {}
+    return (
+        f"synthetic iPhone-LiDAR data, {syn.get('num_train_frames')}/{syn.get('num_val_frames')}/"
+        f"{syn.get('num_test_frames')} train/val/test frames of {syn.get('width')}x"
+        f"{syn.get('height')}, LiDAR strength {lidar.get('strength', 1.0)}"
+    )
+
+
+def provenance(results: Sequence[JobResult], root: str | os.PathLike = "") -> list[str]:
+    """Lines saying which preset, data, points and seeds the measured figures come from."""
+    presets, data, seeds, points = {}, {}, set(), set()
+    for r in results:
+        if not r.done:
+            continue
+        config = r.config or {}
+        preset = (r.metrics.get("run") or {}).get("preset") or config.get("preset", "?")
+        presets[preset] = config.get("preset_description", "")
+        data[_data_description(config)] = None
+        cfg_data = config.get("data") or {}
+        points.add((cfg_data.get("num_points"), cfg_data.get("crop_size")))
+        if r.job.seed is not None:
+            seeds.add(r.job.seed)
+    if not presets:
+        return ["Measured: no finished job yet."]
+    lines = [
+        "Measured: preset "
+        + "; ".join(f"{p} ({d})" if d else p for p, d in presets.items())
+        + f"; seeds {', '.join(sorted(seeds)) or '-'}; mean ± sample std over seeds.",
+        "Data: " + "; ".join(data) + ".",
+        "Points per instance / crop size: "
+        + ", ".join(f"{n} / {c}" for n, c in sorted(points, key=str))
+        + ".",
+    ]
+    if root:
+        lines.append(f"Job outputs: {Path(root) / 'jobs'}/<key>/ (job.json names each job).")
+    return lines
+
+
+# --------------------------------------------------------------------------------------------
+# Formatting
+# --------------------------------------------------------------------------------------------
+def _fmt(mean: float | None, std: float | None, digits: int = 2, pm: str = " ± ") -> str:
+    if mean is None:
+        return ""
+    text = f"{mean:.{digits}f}"
+    return text + (f"{pm}{std:.{digits}f}" if std is not None else "")
+
+
+def _measured_cell(row: TableRow, key: str, digits: int = 2, pm: str = " ± ") -> str:
+    if not row.finished:
+        return row.state  # failed / incomplete / missing: a marked gap, never an empty cell
+    return _fmt(*row.stat(key), digits=digits, pm=pm) or "n/a"
+
+
+def _published_cell(row: TableRow, key: str) -> str:
+    if row.published is None or key not in row.published:
+        return "not published"
+    return f"{row.published[key]:.2f}"
+
+
+def _short(key: str) -> str:
+    return key.rsplit(".", 1)[-1]
+
+
+def _headers_and_cells(table: Table, pm: str = " ± ") -> tuple[list[str], list[list[str]]]:
+    headers = ["variant", *(_short(k) for k in table.param_keys)]
+    for _, name in METRICS:
+        headers.append(name)
+        if table.has_published:
+            headers.append(f"{name} (published)")
+    if table.show_depth_add:
+        headers.append("depth-ADD (m)")
+    headers.append("seeds")
+    body = []
+    for row in table.rows:
+        params = dict(row.params)
+        cells = [row.label, *(params.get(k, "") for k in table.param_keys)]
+        for key, _ in METRICS:
+            cells.append(_measured_cell(row, key, pm=pm))
+            if table.has_published:
+                cells.append(_published_cell(row, key))
+        if table.show_depth_add:
+            cells.append(_measured_cell(row, "depth_add", digits=4, pm=pm))
+        cells.append(row.status_text())
+        body.append(cells)
+    return headers, body
+
+
+def _md_escape(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def markdown_table(headers: Sequence[str], body: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(_md_escape(h) for h in headers) + " |"]
+    lines.append("|" + "---|" * len(headers))
+    lines += ["| " + " | ".join(_md_escape(c) for c in row) + " |" for row in body]
+    return "\n".join(lines) + "\n"
+
+
+def _published_note(has_published: bool) -> str:
+    if not has_published:
+        return "The paper publishes no table for this sweep."
+    return (
+        f"Columns marked (published) are the PUBLISHED figures of the {PUBLISHED_SOURCE}, "
+        "copied from the paper for reference; they were not measured here."
+    )
+
+
+def to_markdown(table: Table) -> str:
+    headers, body = _headers_and_cells(table)
+    notes = [
+        "AUC: ADD / ADD-S area under the accuracy-threshold curve up to 0.1 m (x100), "
+        "all test instances pooled; <1cm: percent of instances.",
+        _published_note(table.has_published),
+        *table.provenance,
+    ]
+    return (
+        f"## {table.title}\n\n"
+        + markdown_table(headers, body)
+        + "\n"
+        + "\n".join(f"- {n}" for n in notes)
+        + "\n"
+    )
+
+
+_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
+                  "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\^{}",
+                  "<": r"$<$", ">": r"$>$", "±": r"$\pm$"}  # fmt: skip
+
+
+def latex_escape(text: str) -> str:
+    return "".join(_LATEX_SPECIAL.get(c, c) for c in str(text))
+
+
+def latex_table(
+    headers: Sequence[str], body: Sequence[Sequence[str]], caption: str, label: str
+) -> str:
+    lines = [
+        r"\begin{table}[t]",
+        r"\centering",
+        r"\small",
+        r"\begin{tabular}{l" + "r" * (len(headers) - 2) + "l}",
+        r"\toprule",
+        " & ".join(latex_escape(h) for h in headers) + r" \\",
+        r"\midrule",
+    ]
+    lines += [" & ".join(latex_escape(c) for c in row) + r" \\" for row in body]
+    lines += [
+        r"\bottomrule",
+        r"\end{tabular}",
+        r"\caption{" + latex_escape(caption) + "}",
+        r"\label{tab:" + label + "}",
+        r"\end{table}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def to_latex(table: Table) -> str:
+    """A booktabs table; the caption carries the published-figures note and the provenance."""
+    headers, body = _headers_and_cells(table)
+    caption = " ".join([table.title + ".", _published_note(table.has_published), *table.provenance])
+    return latex_table(headers, body, caption, table.name)
+
+
+def to_csv(table: Table) -> str:
+    """Long-form CSV: one line per row, mean and std per metric, published figures, status."""
+    out = io.StringIO()
+    fields = ["table", "variant", *table.param_keys, "seeds_finished", "seeds_expected", "state"]
+    for key, _ in METRICS:
+        fields += [f"{key}_mean", f"{key}_std"]
+        if table.has_published:
+            fields.append(f"{key}_published")
+    fields += ["depth_add_mean", "depth_add_std", "status", "provenance"]
+    writer = csv.DictWriter(out, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    for row in table.rows:
+        line: dict[str, Any] = {
+            "table": table.name,
+            "variant": row.label,
+            **dict(row.params),
+            "seeds_finished": len(row.finished),
+            "seeds_expected": len(row.results),
+            "state": row.state,
+            "status": row.status_text(),
+            "provenance": " ".join(table.provenance),
+        }
+        for key, _ in (*METRICS, ("depth_add", "")):
+            mean, std = row.stat(key)
+            line[f"{key}_mean"] = "" if mean is None else f"{mean:.6g}"
+            line[f"{key}_std"] = "" if std is None else f"{std:.6g}"
+            if table.has_published and key != "depth_add":
+                published = (row.published or {}).get(key)
+                line[f"{key}_published"] = "" if published is None else published
+        writer.writerow(line)
+    return out.getvalue()
+
+
+# --------------------------------------------------------------------------------------------
+# Per-object table (paper Table 2 layout)
+# --------------------------------------------------------------------------------------------
+_SUMMARY_ROWS = ("all (pooled)", "mean of objects")
+
+
+def _object_order(names: Sequence[str]) -> list[str]:
+    """The rows of a per-object table: all 18 DTTD-Mobile objects in id order when the results
+    name any of them (an object without test instances keeps its row, as in the paper's
+    Table 2), then any other names alphabetically."""
+    from dttd.data.synthetic.objects import OBJECTS
+
+    rank = {spec.name: spec.id for spec in OBJECTS.values()}
+    if any(n in rank for n in names):
+        names = set(names) | set(rank)
+    return sorted(names, key=lambda n: (rank.get(n, math.inf), n))
+
+
+@dataclass
+class PerObjectTable:
+    """Objects x variants: depth-ADD, then ADD AUC and ADD-S AUC per variant (seed means)."""
+
+    name: str
+    title: str
+    variants: list[TableRow]
+    objects: list[str]
+    provenance: list[str]
+
+    def cell(self, row: TableRow, obj: str, key: str) -> tuple[float | None, float | None]:
+        values = []
+        for r in row.finished:
+            for entry in r.per_object or []:
+                if entry.get("object") == obj:
+                    values.append(entry.get(key))
+        return mean_std(values)
+
+
+def build_per_object_table(table: Table) -> PerObjectTable:
+    """The per-object view of ``table``'s rows (rows with swept values are labelled by them)."""
+    names = set()
+    for row in table.rows:
+        for r in row.finished:
+            names.update(e.get("object") for e in r.per_object or [] if e.get("object"))
+    objects = _object_order([n for n in names if n not in _SUMMARY_ROWS])
+    objects += [n for n in _SUMMARY_ROWS if n in names]
+    return PerObjectTable(
+        name=f"{table.name}_per_object",
+        title=f"{table.title}: per object",
+        variants=list(table.rows),
+        objects=objects,
+        provenance=table.provenance,
+    )
+
+
+def _variant_name(row: TableRow) -> str:
+    params = " ".join(f"{_short(k)}={v}" for k, v in row.params)
+    return f"{row.label} {params}".strip()
+
+
+def _per_object_cells(t: PerObjectTable, pm: str = " ± ") -> tuple[list[str], list[list[str]]]:
+    headers = ["object", "depth-ADD (m)"]
+    for row in t.variants:
+        headers += [f"{_variant_name(row)}: ADD AUC", f"{_variant_name(row)}: ADD-S AUC"]
+    body = []
+    for obj in t.objects:
+        depth = mean_std([t.cell(row, obj, "depth_add")[0] for row in t.variants])[0]
+        cells = [obj, _fmt(depth, None, digits=4) or "n/a"]
+        for row in t.variants:
+            for key in ("add_auc", "adds_auc"):
+                if not row.finished:
+                    cells.append(row.state)
+                else:
+                    cells.append(_fmt(*t.cell(row, obj, key), pm=pm) or "no instances")
+        body.append(cells)
+    add, adds = PUBLISHED_MAIN_COMPARISON["DTTDNet"]
+    body.append(
+        ["DTTDNet, mean of 18 objects (published)", ""]
+        + [f"{add:.2f}", f"{adds:.2f}"] * len(t.variants)
+    )
+    return headers, body
+
+
+def per_object_markdown(t: PerObjectTable) -> str:
+    headers, body = _per_object_cells(t)
+    notes = [
+        "Per-object ADD / ADD-S AUC (x100), mean ± sample std over seeds; depth-ADD: mean "
+        "|measured - reference depth| under the mask, metres, averaged over the variants' runs.",
+        "The last line repeats, under every variant, the PUBLISHED DTTDNet average over the 18 "
+        f"DTTD-Mobile objects ({PUBLISHED_SOURCE}); the paper's per-object figures are not "
+        "reproduced here.",
+        *t.provenance,
+    ]
+    return (
+        f"## {t.title}\n\n"
+        + markdown_table(headers, body)
+        + "\n"
+        + "\n".join(f"- {n}" for n in notes)
+        + "\n"
+    )
+
+
+def per_object_latex(t: PerObjectTable) -> str:
+    headers, body = _per_object_cells(t)
+    caption = " ".join([t.title + ".", "Last line: published DTTDNet average.", *t.provenance])
+    return latex_table(headers, body, caption, t.name)
+
+
+def per_object_csv(t: PerObjectTable) -> str:
+    headers, body = _per_object_cells(t, pm="±")
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(headers)
+    writer.writerows(body)
+    return out.getvalue()
+
+
+# --------------------------------------------------------------------------------------------
+# Files
+# --------------------------------------------------------------------------------------------
+def _write(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
+def write_table_files(
+    table: Table, out_dir: str | os.PathLike, per_object: bool = True
+) -> list[Path]:
+    """``<out>/<name>.{md,tex,csv}`` (and ``<name>_per_object.*``); returns the paths."""
+    out = Path(out_dir)
+    paths = [
+        _write(out / f"{table.name}.md", to_markdown(table)),
+        _write(out / f"{table.name}.tex", to_latex(table)),
+        _write(out / f"{table.name}.csv", to_csv(table)),
+    ]
+    if per_object:
+        t = build_per_object_table(table)
+        paths += [
+            _write(out / f"{t.name}.md", per_object_markdown(t)),
+            _write(out / f"{t.name}.tex", per_object_latex(t)),
+            _write(out / f"{t.name}.csv", per_object_csv(t)),
+        ]
+    return paths

@@ -1,0 +1,178 @@
+"""DTTDLitModule end to end on tiny synthetic data: variants, outputs, resume, reproducibility."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import lightning.pytorch as pl
+import pytest
+import torch
+
+from dttd.lit.config import ConfigError
+from dttd.lit.run import evaluate, train
+
+VARIANTS = ["m0p6", "m2p1", "m2p2", "m2p4", "m4p2", "m8p4"]
+
+
+@pytest.mark.parametrize(
+    ("variant", "extra"),
+    [(v, ()) for v in VARIANTS]
+    + [("m8p4", ("+gff=true", "cdl=cad_posed")), ("m2p1", ("+gff=true", "cdl=depth"))]
+    + [("m0p6", ("cdl=none",))],
+)
+def test_fast_dev_run_train_and_test_every_variant(tiny_cfg, variant, extra):
+    cfg = tiny_cfg(f"model={variant}", "debug=fast", *extra)
+    summary = train(cfg)
+    metrics = summary["metrics"]
+    assert torch.isfinite(torch.tensor(metrics["train/loss_step"]))
+    net = summary["test"]["results"]
+    assert net["all"]["count"] > 0
+    assert 0.0 <= metrics["test/add_auc"] <= 100.0
+    assert "test_baseline/add_auc" in metrics
+    written = json.loads(open(cfg.paths.output_dir + "/test/metrics.json").read())
+    assert written["run"]["net"]["modality_layers"] == cfg.model.modality_layers
+    assert written["run"]["net"]["gff"] is ("+gff=true" in extra)
+
+
+def test_tiny_run_writes_the_documented_outputs(tiny_cfg, tmp_path):
+    out = tmp_path / "run"
+    summary = train(tiny_cfg("trainer.max_epochs=2", output_dir=out))
+    assert (out / "checkpoints" / "last.ckpt").is_file()
+    assert (out / "checkpoints" / "best.ckpt").is_file()
+    assert (out / "config_resolved.yaml").is_file()
+    test_dir = out / "test"
+    for name in (
+        "metrics.json",
+        "per_object.md",
+        "per_object.csv",
+        "per_object.json",
+        "per_instance.csv",
+        "accuracy_curve.png",
+        "comparison.md",
+    ):
+        assert (test_dir / name).is_file(), name
+    metrics = json.loads((test_dir / "metrics.json").read_text())
+    count = metrics["all"]["count"]
+    assert count == sum(b["count"] for b in metrics["per_object"].values())
+    assert metrics["baseline"]["all"]["count"] == count
+    assert metrics["run"]["preset"] == "tiny"
+    assert metrics["run"]["tested_checkpoint"] == summary["best_ckpt"]
+    with open(test_dir / "per_instance.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == count and all(r["frame"].startswith("synthetic") for r in rows)
+    per_object = json.loads((test_dir / "per_object.json").read_text())
+    assert [r["object"] for r in per_object[-2:]] == ["all (pooled)", "mean of objects"]
+    assert "baseline (centroid, identity R)" in (test_dir / "comparison.md").read_text()
+
+    for key in ("train/loss_epoch", "train/loss_add_epoch", "train/loss_chamfer_epoch"):
+        assert key in summary["metrics"], key
+    for key in ("train/w", "train/lr", "val/add_auc", "val/adds_auc", "val/add_mean", "val/loss"):
+        assert key in summary["metrics"], key
+    ckpt = torch.load(out / "checkpoints" / "last.ckpt", weights_only=False)
+    assert (
+        ckpt["dttd"]["num_classes"] == 10
+    )  # max object id of the tiny data and ckpt["dttd"]["loss_w"] == pytest.approx(0.015)
+    assert "DenseFusionDecay" in ckpt["callbacks"]
+    assert ckpt["lr_schedulers"][0]["scale"] == 1.0
+    assert not any(k.startswith(("_metrics", "val_loss")) for k in ckpt["state_dict"])
+
+
+def _weights(path):
+    return torch.load(path, weights_only=False)["state_dict"]
+
+
+def _same_weights(a, b):
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.fixture
+def bitwise_deterministic():
+    """One thread and torch's native kernels: multi-threaded oneDNN kernels reduce in varying
+    order, which Adam amplifies; this way seeded runs must agree bit for bit."""
+    threads, mkldnn = torch.get_num_threads(), torch.backends.mkldnn.enabled
+    torch.set_num_threads(1)
+    torch.backends.mkldnn.enabled = False
+    yield
+    torch.set_num_threads(threads)
+    torch.backends.mkldnn.enabled = mkldnn
+
+
+def _different_weights(a, b):
+    return any(not torch.allclose(a[k].float(), b[k].float(), atol=1e-3) for k in a)
+
+
+class _Interrupt(pl.Callback):
+    """Simulates a crash at the start of epoch ``at`` (after epoch ``at - 1`` was checkpointed)."""
+
+    def __init__(self, at: int) -> None:
+        self.at = at
+
+    def on_train_epoch_start(self, trainer, pl_module):
+        if trainer.current_epoch == self.at:
+            raise RuntimeError("simulated interruption")
+
+
+def test_seeded_runs_reproduce_and_resume_matches_uninterrupted(
+    tiny_cfg, tmp_path, bitwise_deterministic
+):
+    overrides = ("trainer.max_epochs=2", "test_ckpt=last", "optim.decay_margin=10.0")
+    # decay_margin=10 m forces a decay after every validation: the resume must replay it exactly.
+    full = train(tiny_cfg(*overrides, output_dir=tmp_path / "full"))
+    again = train(tiny_cfg(*overrides, output_dir=tmp_path / "again"))
+    assert _same_weights(_weights(full["last_ckpt"]), _weights(again["last_ckpt"]))
+    assert full["metrics"]["test/add_s_auc"] == again["metrics"]["test/add_s_auc"]
+    other_seed = train(tiny_cfg(*overrides, "seed=7", output_dir=tmp_path / "other"))
+    assert _different_weights(_weights(full["last_ckpt"]), _weights(other_seed["last_ckpt"]))
+
+    with pytest.raises(RuntimeError, match="simulated interruption"):
+        train(tiny_cfg(*overrides, output_dir=tmp_path / "cut"), extra_callbacks=[_Interrupt(1)])
+    last = tmp_path / "cut" / "checkpoints" / "last.ckpt"
+    assert torch.load(last, weights_only=False)["epoch"] == 0
+    resumed = train(tiny_cfg(*overrides, f"ckpt_path={last}", output_dir=tmp_path / "resumed"))
+
+    final = torch.load(resumed["last_ckpt"], weights_only=False)
+    reference = torch.load(full["last_ckpt"], weights_only=False)
+    assert _same_weights(final["state_dict"], reference["state_dict"])
+    assert final["lr_schedulers"] == reference["lr_schedulers"]
+    assert (
+        final["optimizer_states"][0]["state"][0]["step"]
+        == reference["optimizer_states"][0]["state"][0]["step"]
+    )
+    assert final["lr_schedulers"][0]["scale"] == pytest.approx(0.3**2)  # two decays
+    assert final["dttd"]["loss_w"] == pytest.approx(reference["dttd"]["loss_w"])
+    assert final["callbacks"]["DenseFusionDecay"] == reference["callbacks"]["DenseFusionDecay"]
+    for key in ("test/add_auc", "test/adds_auc", "test/add_lt_2cm"):
+        assert resumed["metrics"][key] == full["metrics"][key], key
+
+
+def test_eval_from_checkpoint_reuses_the_run_config(tiny_cfg, tmp_path):
+    run = train(tiny_cfg("model=m2p1", "+gff=true", output_dir=tmp_path / "run"))
+    # A checkpoint from a run without Hydra's .hydra/ dir: the eval falls back on the hparams.
+    ev = evaluate(
+        tiny_cfg(f"ckpt_path={run['best_ckpt']}", name="eval", output_dir=tmp_path / "ev")
+    )
+    for key in ("test/add_auc", "test/adds_auc", "test_baseline/add_auc"):
+        assert ev["metrics"][key] == pytest.approx(run["metrics"][key]), key
+    written = json.loads((tmp_path / "ev" / "test" / "metrics.json").read_text())
+    assert written["run"]["net"]["gff"] is True and written["run"]["net"]["modality_layers"] == 2
+
+
+def test_eval_rejects_a_conflicting_model_override(tiny_cfg, tmp_path):
+    from omegaconf import OmegaConf
+
+    from dttd.lit.run import merge_eval_config
+
+    trained = tiny_cfg("model=m8p4", "+gff=true")
+    asked = tiny_cfg("ckpt_path=/x.ckpt", "model=m2p1", name="eval")
+    with pytest.raises(ConfigError, match=r"trained as m8p4\+GFF.*ask for m2p1"):
+        merge_eval_config(asked, trained, ["model=m2p1"])
+    with pytest.raises(ConfigError, match="m8p4\\+GFF"):
+        merge_eval_config(tiny_cfg("ckpt_path=/x.ckpt", name="eval"), trained, ["+gff=false"])
+    # Matching overrides and data overrides are fine; the model stays the checkpoint's.
+    same = tiny_cfg("ckpt_path=/x.ckpt", "model=m8p4", "+gff=true", name="eval")
+    merged = merge_eval_config(same, trained, ["model=m8p4", "+gff=true", "data.eval_batch_size=2"])
+    assert merged.model.gff is True and merged.data.eval_batch_size == 2
+    with pytest.raises(ConfigError, match="num_points is fixed"):
+        merge_eval_config(same, trained, ["data.num_points=64"])
+    assert OmegaConf.select(merged, "train") is None

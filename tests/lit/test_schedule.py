@@ -1,0 +1,124 @@
+"""The warm-up + cosine schedule, the DenseFusion decay and atomic checkpoint writes."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+from dttd.lit.baseline import centroid_baseline
+from dttd.lit.callbacks import AtomicCheckpointIO, DenseFusionDecay
+from dttd.lit.schedule import WarmupCosineLR, warmup_cosine
+
+
+def _optimizer(lr=1.0):
+    return torch.optim.AdamW([torch.nn.Parameter(torch.zeros(2))], lr=lr)
+
+
+def _run(scheduler, steps):
+    lrs = []
+    for _ in range(steps):
+        lrs.append(scheduler.optimizer.param_groups[0]["lr"])
+        scheduler.optimizer.step()
+        scheduler.step()
+    return lrs
+
+
+def test_warmup_from_zero_then_cosine_to_min():
+    sched = WarmupCosineLR(_optimizer(), max_lr=1e-3, min_lr=1e-5, warmup_steps=10, total_steps=50)
+    lrs = _run(sched, 51)
+    assert lrs[0] == 0.0
+    assert lrs[5] == pytest.approx(5e-4)
+    assert lrs[10] == pytest.approx(1e-3)
+    assert lrs[30] == pytest.approx(1e-5 + 0.5 * (1e-3 - 1e-5) * (1 + math.cos(math.pi * 0.5)))
+    assert lrs[50] == pytest.approx(1e-5)
+    assert all(a <= b + 1e-12 for a, b in itertools.pairwise(lrs[:11]))  # rising in the warm-up
+    assert all(a >= b - 1e-12 for a, b in itertools.pairwise(lrs[10:51]))  # falling afterwards
+
+
+def test_decay_scales_lr_and_min_lr_and_survives_state_dict():
+    sched = WarmupCosineLR(_optimizer(), max_lr=1.0, min_lr=0.1, warmup_steps=2, total_steps=20)
+    _run(sched, 5)
+    before = sched.optimizer.param_groups[0]["lr"]
+    sched.decay(0.3)
+    assert sched.optimizer.param_groups[0]["lr"] == pytest.approx(0.3 * before)
+    tail = _run(sched, 30)
+    assert tail[-1] == pytest.approx(0.3 * 0.1)  # min lr decayed too
+
+    fresh = WarmupCosineLR(_optimizer(), max_lr=1.0, min_lr=0.1, warmup_steps=2, total_steps=20)
+    fresh.load_state_dict(sched.state_dict())
+    assert fresh.scale == pytest.approx(0.3) and fresh.last_epoch == sched.last_epoch
+    assert fresh.current() == pytest.approx(sched.current())
+
+
+def test_schedule_rejects_bad_bounds():
+    with pytest.raises(ValueError, match="min_lr"):
+        WarmupCosineLR(_optimizer(), max_lr=1e-5, min_lr=1e-3, warmup_steps=0, total_steps=5)
+    assert warmup_cosine(0, max_lr=1.0, min_lr=0.0, warmup_steps=0, total_steps=4) == 1.0
+
+
+def _trainer(value, sched, epoch=0):
+    return SimpleNamespace(
+        sanity_checking=False,
+        callback_metrics={"val/add_mean": torch.tensor(value)},
+        lr_scheduler_configs=[SimpleNamespace(scheduler=sched)],
+        current_epoch=epoch,
+    )
+
+
+def test_densefusion_decay_multiplies_lr_min_lr_and_w_and_shrinks_margin():
+    sched = WarmupCosineLR(_optimizer(), max_lr=1.0, min_lr=0.1, warmup_steps=0, total_steps=10)
+    module = SimpleNamespace(loss_fn=SimpleNamespace(w=0.015))
+    decay = DenseFusionDecay(margin=0.033, factor=0.3, margin_factor=0.8)
+
+    decay.on_validation_end(_trainer(0.05, sched), module)  # above the margin: nothing
+    assert sched.scale == 1.0 and module.loss_fn.w == 0.015 and decay.margin == 0.033
+
+    decay.on_validation_end(_trainer(0.03, sched, epoch=3), module)
+    assert sched.scale == pytest.approx(0.3)
+    assert module.loss_fn.w == pytest.approx(0.015 * 0.3)
+    assert decay.margin == pytest.approx(0.033 * 0.8)
+    decay.on_validation_end(_trainer(0.03, sched, epoch=4), module)  # 0.03 > 0.0264: no decay
+    assert sched.scale == pytest.approx(0.3) and decay.decay_epochs == [3]
+
+    restored = DenseFusionDecay(margin=0.033)
+    restored.load_state_dict(decay.state_dict())
+    assert restored.margin == pytest.approx(decay.margin) and restored.decay_epochs == [3]
+
+
+def test_decay_ignores_sanity_check():
+    sched = WarmupCosineLR(_optimizer(), max_lr=1.0, min_lr=0.1, warmup_steps=0, total_steps=10)
+    trainer = _trainer(0.001, sched)
+    trainer.sanity_checking = True
+    DenseFusionDecay().on_validation_end(trainer, SimpleNamespace(loss_fn=SimpleNamespace(w=1.0)))
+    assert sched.scale == 1.0
+
+
+def test_atomic_checkpoint_write_leaves_no_partial_file(tmp_path, monkeypatch):
+    io = AtomicCheckpointIO()
+    target = tmp_path / "ck" / "last.ckpt"
+    io.save_checkpoint({"a": torch.ones(2)}, target)
+    assert torch.equal(io.load_checkpoint(target)["a"], torch.ones(2))
+
+    def broken_save(obj, f):
+        f.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", broken_save)
+    with pytest.raises(OSError, match="disk full"):
+        io.save_checkpoint({"a": torch.zeros(2)}, target)
+    monkeypatch.undo()
+    assert torch.equal(io.load_checkpoint(target)["a"], torch.ones(2))  # old file intact
+    assert sorted(p.name for p in target.parent.iterdir()) == ["last.ckpt"]
+
+
+def test_centroid_baseline():
+    points = torch.tensor([[[0.0, 0.0, 1.0], [0.2, 0.0, 1.0]], [[1.0, 1.0, 1.0], [1.0, 1.0, 3.0]]])
+    R, t = centroid_baseline(points)
+    assert torch.equal(R, torch.eye(3).expand(2, 3, 3))
+    assert torch.allclose(t, torch.tensor([[0.1, 0.0, 1.0], [1.0, 1.0, 2.0]]))
+    with pytest.raises(ValueError, match=r"\(B, N, 3\)"):
+        centroid_baseline(torch.zeros(4, 3))

@@ -1,0 +1,70 @@
+"""Hand-made job directories in the layout every training run writes (docs/ARCHITECTURE.md)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import yaml
+
+from dttd.reports.sweep import Job, job_dir
+
+BLOCK_KEYS = (
+    "add_auc",
+    "adds_auc",
+    "add_s_auc",
+    "add_lt_1cm",
+    "add_lt_2cm",
+    "adds_lt_1cm",
+    "adds_lt_2cm",
+)
+
+
+def block(
+    add_auc: float, adds_auc: float, add_lt_1cm: float, adds_lt_1cm: float, depth_add=0.2, count=4
+):
+    return {"add_auc": add_auc, "adds_auc": adds_auc, "add_s_auc": add_auc, "add_lt_1cm": add_lt_1cm,
+            "add_lt_2cm": add_lt_1cm, "adds_lt_1cm": adds_lt_1cm, "adds_lt_2cm": adds_lt_1cm,
+            "count": count, "depth_add": depth_add}  # fmt: skip
+
+
+def write_done_job(root: Path, job: Job, figures: dict, per_object: dict | None = None,
+                   instances: list[tuple[float, float, float]] | None = None,
+                   strength: float = 1.0, preset: str = "ablation_cpu") -> Path:  # fmt: skip
+    """A finished job: ``figures`` is the pooled block, ``per_object`` name -> block,
+    ``instances`` (add, adds, depth_add) rows of per_instance.csv."""
+    d = job_dir(root, job.key)
+    (d / "test").mkdir(parents=True, exist_ok=True)
+    per_object = per_object or {"mac_cheese_modified": figures}
+    metrics = {"all": figures, "mean_of_objects": figures, "per_object": per_object,
+               "run": {"preset": preset, "fit_seconds": 1.0}}  # fmt: skip
+    (d / "test" / "metrics.json").write_text(json.dumps(metrics))
+    rows = [{"object": k, **v} for k, v in per_object.items()]
+    rows += [{"object": "all (pooled)", **figures}, {"object": "mean of objects", **figures}]
+    (d / "test" / "per_object.json").write_text(json.dumps(rows))
+    with open(d / "test" / "per_instance.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frame", "obj_id", "name", "add", "adds", "add_s", "depth_add"])
+        for i, (add, adds, depth) in enumerate(instances or [(0.02, 0.01, 0.2)]):
+            w.writerow(
+                [f"synthetic_test/data/{i:05d}", 0, "mac_cheese_modified", add, adds, add, depth]
+            )
+    config = {"preset": preset, "preset_description": "test preset", "seed": int(job.seed or 0),
+              "data": {"source": "synthetic", "num_points": 128, "crop_size": 64,
+                       "synthetic": {"num_train_frames": 240, "num_val_frames": 30,
+                                     "num_test_frames": 60, "width": 320, "height": 240,
+                                     "lidar": {"strength": strength}}}}  # fmt: skip
+    (d / "config_resolved.yaml").write_text(yaml.safe_dump(config))
+    (d / "job.json").write_text(json.dumps({"key": job.key, "status": "done", "seconds": 42.0}))
+    return d
+
+
+def write_failed_job(root: Path, job: Job, returncode: int = 1) -> Path:
+    d = job_dir(root, job.key)
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "runner.log").write_text("Traceback (most recent call last):\nRuntimeError: boom\n")
+    (d / "job.json").write_text(
+        json.dumps({"key": job.key, "status": "failed", "returncode": returncode, "seconds": 3.0})
+    )
+    return d

@@ -1,0 +1,157 @@
+"""Sweep files, their expansion into jobs, job keys (deduplication), the runner's bookkeeping."""
+
+from __future__ import annotations
+
+import json
+import shlex
+
+import pytest
+
+from dttd.reports.published import published_row
+from dttd.reports.sweep import (
+    SWEEPS_DIR,
+    Job,
+    KeyCache,
+    RunOptions,
+    assign_keys,
+    expand,
+    job_overrides,
+    job_status,
+    launch_command,
+    load_sweep,
+    multirun_commands,
+    plan_run,
+    replace_overrides,
+    run_job,
+)
+from dttd.reports.tables import build_table, collect
+
+from .fake_jobs import block, write_done_job
+
+SWEEPS = ("ablation_gff", "ablation_cdl", "ablation_fusion", "robustness_noise")
+
+
+@pytest.mark.parametrize("name", SWEEPS)
+def test_every_sweep_file_parses_with_two_seeds_and_known_published_rows(name):
+    spec = load_sweep(name)
+    assert spec.name == name and spec.path == SWEEPS_DIR / f"{name}.yaml"
+    jobs = expand(spec, "cpu")
+    seeds = {j.seed for j in jobs}
+    assert len(seeds) >= 2
+    assert {j.row for j in jobs} == {r.label for r in spec.rows}
+    for row in spec.rows:
+        if row.published is not None:
+            assert published_row(spec.published_table, row.published)  # no typo in the file
+    assert all(j.overrides[0] == "experiment=ablation_cpu" for j in jobs)
+
+
+def test_sweeps_cover_the_spec():
+    fusion = {r.label for r in load_sweep("ablation_fusion").rows}
+    assert fusion == {"m2p1", "m2p2", "m2p4", "m4p2", "m8p4"}
+    cdl = [r.overrides for r in load_sweep("ablation_cdl").rows]
+    assert {o for ov in cdl for o in ov} == {"cdl=depth", "cdl=cad", "cdl=none"}
+    robustness = expand(load_sweep("robustness_noise"), "cpu")
+    strengths = {float(dict(j.params)["data.synthetic.lidar.strength"]) for j in robustness}
+    assert min(strengths) <= 0.03 and max(strengths) >= 1.0  # depth-ADD ~0.01 m .. >0.25 m
+    assert len({j.row for j in robustness}) >= 3
+
+
+def test_expansion_order_params_and_replace():
+    spec = load_sweep("robustness_noise")
+    jobs = expand(spec, "tiny", replace=["seed=0", "data.synthetic.lidar.strength=0.1,1.0"])
+    assert len(jobs) == 3 * 2
+    first = jobs[0]
+    assert first.row == "M8P4 + GFF" and first.seed == "0"
+    assert first.params == (("data.synthetic.lidar.strength", "0.1"),)
+    assert "+gff=true" in first.overrides and "seed=0" in first.overrides
+
+
+def test_job_overrides_never_repeat_a_key_and_sweep_files_win():
+    spec = load_sweep("robustness_noise")
+    overrides = job_overrides(
+        spec, spec.rows[0], "paper", extra=["data.root=/real", "trainer.devices=4"]
+    )
+    keys = [o.split("=", 1)[0].lstrip("+") for o in overrides]
+    assert len(keys) == len(set(keys))
+    assert "data.root=null" in overrides and "trainer.devices=4" in overrides
+    assert replace_overrides(["a=1", "b=2"], ["b=3", "c=4"]) == ["a=1", "b=3", "c=4"]
+
+
+def test_multirun_commands_expand_to_the_same_jobs():
+    spec = load_sweep("ablation_cdl")
+    (command,) = multirun_commands(spec, "cpu")[:1]
+    args = shlex.split(command)
+    assert args[:3] == ["python", "src/train.py", "-m"]
+    assert "seed=0,1" in args and "cdl=depth" in args
+
+
+def test_job_keys_follow_the_composed_config(tmp_path):
+    def job(*overrides):
+        return Job("t", "r", (), None, ("experiment=tiny", *overrides))
+
+    jobs = [job(), job("+gff=false"), job("data.synthetic.lidar.strength=1.0"), job("+gff=true"),
+            job("++gff=true"), job("cdl=none"), job("logger=csv", "extras.print_config=true"),
+            job("seed=1")]  # fmt: skip
+    keyed, datasets = assign_keys(jobs, KeyCache(tmp_path))
+    k = [j.key for j in keyed]
+    assert k[0] == k[1] == k[2] == k[6]  # defaults written out, or result-neutral settings
+    assert k[3] == k[4] != k[0]  # GFF on, however appended
+    assert len({k[0], k[3], k[5], k[7]}) == 4
+    assert len(set(datasets.values())) == 1  # one tiny dataset for all of them
+    cache = json.loads((tmp_path / "job_keys.json").read_text())
+    assert len(cache["entries"]) == len(jobs)
+    again, _ = assign_keys(jobs, KeyCache(tmp_path))  # from the cache: no compose
+    assert [j.key for j in again] == k
+
+
+def test_plan_skips_finished_jobs_and_counts_shared_ones(tmp_path):
+    jobs = [Job("a", "r", (), "0", ("x=1",), "k1"), Job("b", "r", (), "0", ("x=1",), "k1"),
+            Job("a", "s", (), "0", ("x=2",), "k2")]  # fmt: skip
+    write_done_job(tmp_path, jobs[0], block(1, 2, 3, 4))
+    plan = plan_run(jobs, {"k1": None, "k2": "synthetic-abc"}, tmp_path, "cpu", tmp_path / "data")
+    assert [j.key for j in plan.jobs] == ["k1", "k2"]
+    assert [j.key for j in plan.todo] == ["k2"]
+    assert plan.shared["k1"] == ["a: r", "b: r"]
+    assert plan.datasets_to_generate == ["synthetic-abc"]
+    assert plan.seconds_per_job == 42.0  # the finished job's recorded time
+    assert plan.estimate_seconds == pytest.approx(42.0 + plan.seconds_per_dataset)
+
+
+def test_a_job_another_live_runner_holds_is_not_planned(tmp_path):
+    import os
+    import socket
+
+    job = Job("a", "r", (), "0", ("x=1",), "k1")
+    (tmp_path / "jobs" / "k1").mkdir(parents=True)
+    record = {"status": "running", "runner_pid": os.getppid(), "host": socket.gethostname()}
+    (tmp_path / "jobs" / "k1" / "job.json").write_text(json.dumps(record))
+    assert plan_run([job], {}, tmp_path, "cpu", tmp_path).todo == []
+    record["runner_pid"] = 2**22 + 12345  # no such process: an interrupted run, to resume
+    (tmp_path / "jobs" / "k1" / "job.json").write_text(json.dumps(record))
+    assert plan_run([job], {}, tmp_path, "cpu", tmp_path).todo == [job]
+
+
+def test_launch_command_resumes_and_supports_a_launcher(tmp_path):
+    job = Job("a", "r", (), "0", ("experiment=tiny", "seed=0"), "k")
+    command = launch_command(job, tmp_path)
+    assert command[-1] == f"hydra.run.dir={tmp_path}" and "-m" not in command
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "last.ckpt").write_bytes(b"")
+    command = launch_command(job, tmp_path, launcher="submitit_slurm")
+    assert f"ckpt_path={tmp_path / 'checkpoints' / 'last.ckpt'}" in command
+    assert "-m" in command and "hydra/launcher=submitit_slurm" in command
+    assert f"hydra.sweep.dir={tmp_path}" in command
+
+
+def test_a_failing_job_is_recorded_and_tabled_as_failed(tmp_path):
+    job = Job(
+        "ablation_gff", "M8P4", (), "0", ("experiment=tiny", "model.modality_layers=abc"), "bad"
+    )
+    status = run_job(job, tmp_path, RunOptions(timeout=120))
+    assert status.state == "failed" and "runner.log" in status.detail
+    record = json.loads((tmp_path / "jobs" / "bad" / "job.json").read_text())
+    assert record["status"] == "failed" and record["returncode"] != 0
+    assert "modality_layers" in (tmp_path / "jobs" / "bad" / "runner.log").read_text()
+    assert job_status(tmp_path / "jobs" / "bad").state == "failed"
+    table = build_table(load_sweep("ablation_gff"), collect([job], tmp_path), tmp_path)
+    assert table.rows[0].state == "failed"

@@ -1,0 +1,185 @@
+"""The table builder on hand-made job outputs: means and spreads, published figures beside the
+measured ones, and failed / missing jobs shown as marked gaps without losing the others."""
+
+from __future__ import annotations
+
+import csv
+import io
+
+import pytest
+
+from dttd.reports.published import PUBLISHED, published_row
+from dttd.reports.sweep import Job, RowSpec, SweepSpec
+from dttd.reports.tables import (
+    build_per_object_table,
+    build_table,
+    collect,
+    mean_std,
+    per_object_markdown,
+    to_csv,
+    to_latex,
+    to_markdown,
+    write_table_files,
+)
+
+from .fake_jobs import block, write_done_job, write_failed_job
+
+SPEC = SweepSpec(
+    name="ablation_gff",
+    title="GFF ablation",
+    rows=(
+        RowSpec("M8P4", (), "M8P4"),
+        RowSpec("M8P4 + GFF", ("+gff=true",), "M8P4 + GFF"),
+        RowSpec("M8P4 no CDL", ("cdl=none",), None),
+    ),
+    published_table="gff",
+)
+
+
+def _job(row: str, seed: str, key: str) -> Job:
+    return Job("ablation_gff", row, (), seed, ("model=m8p4", f"seed={seed}"), key)
+
+
+@pytest.fixture
+def gff_outputs(tmp_path):
+    """M8P4: 2 seeds done; M8P4 + GFF: seed 0 done, seed 1 failed; M8P4 no CDL: never run."""
+    jobs = [_job("M8P4", "0", "a0"), _job("M8P4", "1", "a1"), _job("M8P4 + GFF", "0", "b0"),
+            _job("M8P4 + GFF", "1", "b1"), _job("M8P4 no CDL", "0", "c0"),
+            _job("M8P4 no CDL", "1", "c1")]  # fmt: skip
+    write_done_job(tmp_path, jobs[0], block(60.0, 80.0, 10.0, 50.0, depth_add=0.2))
+    write_done_job(tmp_path, jobs[1], block(64.0, 84.0, 14.0, 54.0, depth_add=0.3))
+    write_done_job(tmp_path, jobs[2], block(70.0, 90.0, 20.0, 60.0))
+    write_failed_job(tmp_path, jobs[3], returncode=3)
+    return tmp_path, jobs
+
+
+def test_mean_std_is_sample_std_and_ignores_missing():
+    mean, std = mean_std([60.0, 64.0, None, float("nan")])
+    assert mean == pytest.approx(62.0) and std == pytest.approx(2.8284271, rel=1e-6)
+    assert mean_std([5.0]) == (5.0, None)
+    assert mean_std([]) == (None, None)
+
+
+def test_rows_hold_means_spreads_and_marked_gaps(gff_outputs):
+    root, jobs = gff_outputs
+    table = build_table(SPEC, collect(jobs, root), root)
+    by_label = {r.label: r for r in table.rows}
+    assert [r.label for r in table.rows] == ["M8P4", "M8P4 + GFF", "M8P4 no CDL"]
+    m8p4 = by_label["M8P4"]
+    assert m8p4.state == "done" and m8p4.stat("add_auc") == pytest.approx((62.0, 2.8284271))
+    assert m8p4.stat("depth_add")[0] == pytest.approx(0.25)
+    gff = by_label["M8P4 + GFF"]
+    assert gff.state == "partial" and gff.stat("add_auc") == (70.0, None)
+    assert "seed=1: failed (exit 3, see" in gff.status_text() and "runner.log" in gff.status_text()
+    assert by_label["M8P4 no CDL"].state == "missing"
+    assert by_label["M8P4 no CDL"].published is None
+
+
+def test_markdown_shows_measured_and_published_side_by_side(gff_outputs):
+    root, jobs = gff_outputs
+    md = to_markdown(build_table(SPEC, collect(jobs, root), root))
+    header = md.splitlines()[2]
+    assert "| ADD AUC | ADD AUC (published) |" in header and "depth-ADD (m)" in header
+    m8p4 = next(line for line in md.splitlines() if line.startswith("| M8P4 |"))
+    assert "62.00 ± 2.83" in m8p4 and "72.03" in m8p4 and "2/2 seeds" in m8p4
+    gff = next(line for line in md.splitlines() if line.startswith("| M8P4 + GFF |"))
+    assert "| 70.00 |" in gff and "73.31" in gff and "1/2 seeds; seed=1: failed" in gff
+    missing = next(line for line in md.splitlines() if line.startswith("| M8P4 no CDL |"))
+    assert "| missing | not published |" in missing and "0/2 seeds" in missing
+    assert "PUBLISHED figures" in md and "preset ablation_cpu (test preset)" in md
+    assert "LiDAR strength 1.0" in md and "seeds 0, 1" in md
+
+
+def test_all_seeds_failed_shows_failed_not_blank(tmp_path):
+    jobs = [_job("M8P4", "0", "x0"), _job("M8P4", "1", "x1")]
+    for job in jobs:
+        write_failed_job(tmp_path, job)
+    (row,) = build_table(SPEC, collect(jobs, tmp_path), tmp_path).rows
+    assert row.state == "failed"
+    assert "| failed | 72.03 |" in to_markdown(build_table(SPEC, collect(jobs, tmp_path)))
+
+
+def test_incomplete_job_is_marked(tmp_path):
+    job = _job("M8P4", "0", "y0")
+    (tmp_path / "jobs" / "y0" / "checkpoints").mkdir(parents=True)
+    (row,) = build_table(SPEC, collect([job], tmp_path), tmp_path).rows
+    assert row.state == "incomplete" and "interrupted or running" in row.status_text()
+
+
+def test_unreadable_metrics_count_as_failed(tmp_path):
+    job = _job("M8P4", "0", "z0")
+    (tmp_path / "jobs" / "z0" / "test").mkdir(parents=True)
+    (tmp_path / "jobs" / "z0" / "test" / "metrics.json").write_text("{not json")
+    (row,) = build_table(SPEC, collect([job], tmp_path), tmp_path).rows
+    assert row.state == "failed" and "unreadable" in row.status_text()
+
+
+def test_csv_and_latex(gff_outputs):
+    root, jobs = gff_outputs
+    table = build_table(SPEC, collect(jobs, root), root)
+    rows = list(csv.DictReader(io.StringIO(to_csv(table))))
+    assert [r["state"] for r in rows] == ["done", "partial", "missing"]
+    assert float(rows[0]["add_auc_mean"]) == pytest.approx(62.0)
+    assert float(rows[0]["add_auc_std"]) == pytest.approx(2.828427, rel=1e-5)
+    assert float(rows[0]["add_auc_published"]) == 72.03
+    assert rows[2]["add_auc_mean"] == "" and rows[2]["add_auc_published"] == ""
+    tex = to_latex(table)
+    assert r"\begin{tabular}" in tex and r"62.00 $\pm$ 2.83" in tex and r"\toprule" in tex
+    assert "PUBLISHED" in tex and r"ablation\_cpu" in tex  # escaped for LaTeX
+
+
+def test_swept_values_become_columns_and_rows(tmp_path):
+    spec = SweepSpec("robustness_noise", "noise", (RowSpec("M8P4"),), published_table=None)
+    jobs = []
+    for strength, add in (("0.03", 80.0), ("1.0", 50.0)):
+        for seed in ("0", "1"):
+            job = Job("robustness_noise", "M8P4", (("data.synthetic.lidar.strength", strength),),
+                      seed, (), f"s{strength}-{seed}")  # fmt: skip
+            write_done_job(
+                tmp_path, job, block(add + int(seed), 90.0, 5.0, 40.0), strength=float(strength)
+            )
+            jobs.append(job)
+    table = build_table(spec, collect(jobs, tmp_path), tmp_path)
+    assert table.param_keys == ("data.synthetic.lidar.strength",)
+    assert [dict(r.params)["data.synthetic.lidar.strength"] for r in table.rows] == ["0.03", "1.0"]
+    md = to_markdown(table)
+    assert (
+        "| variant | strength | ADD AUC | ADD-S AUC |" in md
+        and "(published)" not in md.splitlines()[2]
+    )
+    assert "80.50 ± 0.71" in md and "publishes no table" in md
+
+
+def test_per_object_table_orders_objects_and_marks_published(gff_outputs):
+    root, jobs = gff_outputs
+    per_object = {"black_expo_marker": block(10.0, 20.0, 0, 0, depth_add=0.5),
+                  "mac_cheese_modified": block(50.0, 70.0, 0, 0, depth_add=0.1)}  # fmt: skip
+    extra = _job("M8P4", "2", "a2")
+    write_done_job(root, extra, block(62.0, 82.0, 12.0, 52.0), per_object=per_object)
+    t = build_per_object_table(build_table(SPEC, collect([*jobs, extra], root), root))
+    assert len(t.objects) == 18 + 2  # every DTTD-Mobile object, then the two summary rows
+    assert t.objects[0] == "mac_cheese_modified" and t.objects[9] == "black_expo_marker"
+    assert t.objects[-2:] == ["all (pooled)", "mean of objects"]
+    md = per_object_markdown(t)
+    marker = next(line for line in md.splitlines() if line.startswith("| black_expo_marker |"))
+    assert marker.startswith("| black_expo_marker | 0.5000 | 10.00 | 20.00 |")
+    assert "| missing | missing |" in marker  # the never-run variant
+    assert "73.99" in md and "(published)" in md
+    pear = next(line for line in md.splitlines() if line.startswith("| pear |"))
+    assert pear.startswith("| pear | n/a | no instances | no instances |")
+
+
+def test_write_table_files(gff_outputs, tmp_path):
+    root, jobs = gff_outputs
+    paths = write_table_files(build_table(SPEC, collect(jobs, root), root), tmp_path / "out")
+    assert sorted(p.name for p in paths) == sorted(
+        ["ablation_gff.md", "ablation_gff.tex", "ablation_gff.csv", "ablation_gff_per_object.md",
+         "ablation_gff_per_object.tex", "ablation_gff_per_object.csv"])  # fmt: skip
+
+
+def test_published_rows_are_the_papers():
+    assert published_row("cdl", "M8P4+GFF, CDL on CAD model")["add_auc"] == 73.99
+    assert published_row("fusion", "m8p4") == PUBLISHED["gff"]["M8P4"]
+    assert published_row(None, "x") is None
+    with pytest.raises(KeyError, match="no published row"):
+        published_row("gff", "M8P4+GFF")
