@@ -33,8 +33,8 @@ model:
 
 # Measured on the 2-core development machine (fp32; bf16 autocast was 5x slower there, as on
 # most CPUs without native bf16): m2p1 trains at ~2.4 steps/s of 32 instances (~76 samples/s,
-# data loading included), so the main job sees ~9 epochs of the default synthetic data (6.9k
-# instances) in ~13 minutes.
+# data loading included), so the main job sees ~8 epochs of the default synthetic data (6.9k
+# instances) in ~12 minutes.
 data:
   num_points: 128
   crop_size: 48
@@ -50,7 +50,7 @@ optim:
   decay_margin: 0.02
 
 trainer:
-  max_epochs: 9
+  max_epochs: 8
   max_time: "00:00:13:00"   # safety net on top of the epochs: the test stage always runs
   precision: 32-true
   log_every_n_steps: 20
