@@ -38,7 +38,14 @@ def test_default_config_is_cpu_preset_without_gff():
     assert cfg.preset == "cpu"
     assert "gff" not in cfg  # absent unless appended (DESIGN.md section 4)
     assert cfg.model.gff is False
-    assert (cfg.model.modality_layers, cfg.model.pointwise_layers) == (8, 4)
+    # The CPU preset's default variant is m2p1 (conf/experiment/cpu.yaml); the command line wins.
+    assert (cfg.model.modality_layers, cfg.model.pointwise_layers) == (2, 1)
+    assert cfg.model.attention_dropout == 0.0
+    chosen = _compose(["model=m8p4"])
+    assert (chosen.model.modality_layers, chosen.model.pointwise_layers) == (8, 4)
+    paper = _compose(["experiment=paper"])
+    assert (paper.model.modality_layers, paper.model.pointwise_layers) == (8, 4)
+    assert paper.model.attention_dropout is None
     assert cfg.model.num_points == cfg.data.num_points
     assert cfg.data._target_ == "dttd.data.datamodule.DTTDDataModule"
     assert cfg.data.source == "synthetic"
