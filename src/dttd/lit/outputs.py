@@ -39,15 +39,9 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("depth_add", "depth-ADD (m)"),
 )
 
-#: The figures of the model-vs-baseline comparison.
-SUMMARY_KEYS: tuple[tuple[str, str], ...] = (
-    ("add_auc", "ADD AUC"),
-    ("adds_auc", "ADD-S AUC"),
-    ("add_s_auc", "ADD(S) AUC"),
-    ("add_lt_1cm", "ADD <1cm"),
-    ("add_lt_2cm", "ADD <2cm"),
-    ("adds_lt_1cm", "ADD-S <1cm"),
-    ("adds_lt_2cm", "ADD-S <2cm"),
+#: The figures of the model-vs-baseline comparison: the table's metric columns.
+SUMMARY_KEYS: tuple[tuple[str, str], ...] = tuple(
+    column for column in COLUMNS if column[0] not in ("count", "depth_add")
 )
 
 
