@@ -24,3 +24,20 @@ def _seed_everything():
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(0)
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--reliability-report",
+        default=None,
+        metavar="PATH",
+        help="write every case of tests/reliability with its outcome as a Markdown table to PATH",
+    )
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    import sys
+
+    harness = sys.modules.get("tests.reliability.harness")
+    if harness is not None:  # the reliability suite ran (it prints its one-line summary)
+        harness.terminal_summary(terminalreporter, config)
