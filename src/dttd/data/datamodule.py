@@ -6,6 +6,11 @@ never reuses stale data; a complete dataset holds ``generator_config.json`` and 
 reads it with :class:`~dttd.data.dttd_mobile.DTTDMobileDataset`. The real sources read a
 release tree at ``root``; where a release has no validation list the validation set is a
 fixed-seed subset of the test frames (``val_size`` frames).
+
+A real source's root is checked in the constructor (it must exist and hold the release's
+``data/`` directory: DTTD-Mobile also ``config/``, YCB-Video ``data/`` or ``data_syn/``), and
+``setup`` checks that every split file the stage needs exists before it indexes any of them, so
+a wrong path fails at once with a message naming it, not after minutes of indexing.
 """
 
 from __future__ import annotations
@@ -51,6 +56,11 @@ DEFAULT_SPLITS = {
     "ycb_video": {"train": "image_sets/train.txt", "val": None, "test": "image_sets/keyframe.txt"},
 }
 ROOT_ENV_VARS = {"dttd_mobile": "DTTD_MOBILE_ROOT", "ycb_video": "YCB_VIDEO_ROOT"}
+# Directories a release tree must hold (any one of each tuple), checked before any work.
+REQUIRED_LAYOUT = {
+    "dttd_mobile": (("data",), ("config",)),
+    "ycb_video": (("data", "data_syn"),),
+}
 
 
 def synthetic_complete(root: Path) -> bool:
@@ -154,6 +164,14 @@ class DTTDDataModule(L.LightningDataModule):
                 f"set data.root=/path/to/{source} on the command line or the environment "
                 f"variable {ROOT_ENV_VARS[source]}"
             )
+        if source in REQUIRED_LAYOUT:
+            for options in REQUIRED_LAYOUT[source]:
+                if not any((self.root / d).is_dir() for d in options):
+                    raise DatasetError(
+                        f"{self.root}: not a {source} tree: it has no "
+                        f"{' or '.join(d + '/' for d in options)} directory (data.root should "
+                        f"point at the release's top folder; see DESIGN.md section 2)"
+                    )
         self.splits = {
             "train": train_split or DEFAULT_SPLITS[source]["train"],
             "val": val_split or DEFAULT_SPLITS[source]["val"],
@@ -240,6 +258,7 @@ class DTTDDataModule(L.LightningDataModule):
         want_train = stage in (None, "fit")
         want_val = stage in (None, "fit", "validate")
         want_test = stage in (None, "test", "predict")
+        self._check_splits(want_train, want_val, want_test)
         if want_train and self.train_dataset is None:
             self.train_dataset = self._make(self.splits["train"], augment=self.augment)
             self._reference = self._reference or self.train_dataset
@@ -258,6 +277,29 @@ class DTTDDataModule(L.LightningDataModule):
                 self.splits["test"], augment=False, mask_source=self.mask_source
             )
         self._reference = self._reference or self.test_dataset or _base(self.val_dataset)
+
+    def _check_splits(self, train: bool, val: bool, test: bool) -> None:
+        """Every split file the stage needs must exist before any dataset is indexed."""
+        if self.source == "synthetic":
+            root = self.synthetic_root()
+            if not synthetic_complete(root):
+                raise DatasetError(f"{root}: synthetic dataset missing; call prepare_data() first")
+        else:
+            root = self.root
+        needed = []
+        if train and self.train_dataset is None:
+            needed.append(("train", self.splits["train"]))
+        if val and self.val_dataset is None:
+            use_val = self.splits["val"] is not None
+            needed.append(("val", self.splits["val"]) if use_val else ("test", self.splits["test"]))
+        if test and self.test_dataset is None:
+            needed.append(("test", self.splits["test"]))
+        for name, split in needed:
+            path = Path(split) if Path(split).is_absolute() else root / split
+            if not path.is_file():
+                raise DatasetError(
+                    f"{path}: {name} split list is missing (data.{name}_split = {split!r})"
+                )
 
     # -- class information (after setup) --------------------------------------------------------
 

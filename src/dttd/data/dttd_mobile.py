@@ -18,6 +18,12 @@ Extras this project writes beside a frame (the release has none; readers ignore 
 
 Frames are written atomically: every file goes to a temporary name first and the meta file is
 renamed into place last, so a frame whose ``_meta.json`` exists is complete.
+
+The reader validates every frame when it builds its index (see :mod:`dttd.data.instances` for
+the full list): a bad file raises :class:`~dttd.data.instances.DatasetError` naming it. Units:
+depth PNGs hold millimetres; a depth image whose values are all below 10 (metres stored as
+integers) or whose median under an object is more than 10x off the pose's ``z`` (3x for every
+object of a frame at once: tenths of a millimetre, centimetres) is refused.
 """
 
 from __future__ import annotations
@@ -38,11 +44,13 @@ from dttd.data.instances import (
     InstanceDataset,
     InstanceRecord,
     check_depth_units,
+    check_frame_depth_units,
     check_pose,
+    check_raw_depth_units,
     crop_box,
     depth_add,
-    file_looks_complete,
     find_objects_file,
+    image_header,
     label_ids,
     load_points_xyz,
     mask_bbox,
@@ -204,11 +212,18 @@ MM = 1000.0  # depth PNGs store millimetres
 def read_objectids(path: str | os.PathLike) -> dict[int, str]:
     """Id on disk (1-based) -> name from an ``objectids.csv`` with header ``id,name``."""
     path = Path(path)
+    out: dict[int, str] = {}
     try:
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8") as f:
             rows = list(csv.DictReader(f))
-        out = {int(r["id"]): r["name"].strip() for r in rows}
-    except (OSError, KeyError, ValueError, TypeError) as e:
+        for line, r in enumerate(rows, start=2):
+            i, name = int(r["id"]), r["name"].strip()
+            if not name or "/" in name or "\\" in name:
+                raise ValueError(f"line {line}: bad object name {r['name']!r}")
+            if i in out:
+                raise ValueError(f"line {line}: id {i} listed twice")
+            out[i] = name
+    except (OSError, KeyError, ValueError, TypeError, AttributeError, csv.Error) as e:
         raise DatasetError(f"{path}: not an 'id,name' objects list ({e!r})") from None
     if not out or min(out) < 1:
         raise DatasetError(f"{path}: objects list is empty or has ids < 1")
@@ -217,19 +232,59 @@ def read_objectids(path: str | os.PathLike) -> dict[int, str]:
 
 def _read_meta(path: Path) -> dict:
     try:
-        meta = json.loads(path.read_text())
+        meta = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise DatasetError(f"{path}: meta file is missing (frame not in the dataset?)") from None
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError) as e:  # UnicodeDecodeError is a ValueError
         raise DatasetError(f"{path}: unreadable or truncated meta JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{path}: meta JSON is a {type(meta).__name__}, expected an object")
     for key in ("objects", "object_poses", "intrinsic"):
         if key not in meta:
             raise DatasetError(f"{path}: meta has no '{key}'")
-    K = np.asarray(meta["intrinsic"], dtype=np.float64)
+    objects = meta["objects"]
+    if not isinstance(objects, list) or not all(_is_int_id(i) for i in objects):
+        raise DatasetError(f"{path}: 'objects' must be a list of integer ids, got {objects!r:.200}")
+    meta["objects"] = [int(i) for i in objects]
+    if not isinstance(meta["object_poses"], dict):
+        raise DatasetError(f"{path}: 'object_poses' must map ids to 4x4 poses")
+    K = _matrix(meta["intrinsic"], path, "'intrinsic'")
     if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise DatasetError(f"{path}: 'intrinsic' is not a valid 3x3 camera matrix: {K.tolist()}")
     meta["K"] = K
     return meta
+
+
+def _is_int_id(value) -> bool:
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, int):
+        return True
+    if isinstance(value, float) and value.is_integer():
+        return True
+    return isinstance(value, str) and value.strip().isdigit()
+
+
+def _matrix(value, path: Path, what: str) -> np.ndarray:
+    """A float64 array from a JSON value, or a :class:`DatasetError` naming ``path``."""
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise DatasetError(f"{path}: {what} is not a numeric matrix ({e})") from None
+
+
+def _pose(meta: dict, obj: int, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``R, t`` of object ``obj`` from the meta, validated (4x4, rigid, in front of the camera)."""
+    T = _matrix(meta["object_poses"][str(obj)], path, f"pose of object {obj}")
+    if T.shape != (4, 4):
+        raise DatasetError(f"{path}: pose of object {obj} is not 4x4 (shape {T.shape})")
+    where = f"{path} (object {obj})"
+    check_pose(T[:3, :3], T[:3, 3], where)
+    if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-6):
+        raise DatasetError(f"{where}: last row of the 4x4 pose is {T[3].tolist()}, not 0 0 0 1")
+    if T[2, 3] <= 0:
+        raise DatasetError(f"{where}: object behind the camera (pose z = {T[2, 3]:.4g} m)")
+    return T[:3, :3], T[:3, 3]
 
 
 class DTTDMobileDataset(InstanceDataset):
@@ -324,23 +379,35 @@ class DTTDMobileDataset(InstanceDataset):
                 f"{paths['meta']} is missing"
             )
         meta = _read_meta(paths["meta"])
-        file_looks_complete(paths["color"])
         label = read_image(paths["label"], channels=1)
         if label.dtype not in (np.uint8, np.uint16):
             raise DatasetError(f"{paths['label']}: expected uint16 object ids, got {label.dtype}")
+        color_hwc = image_header(paths["color"])
+        if color_hwc[:2] != label.shape or color_hwc[2] != 3:
+            raise DatasetError(
+                f"{paths['color']}: colour image is {color_hwc[0]}x{color_hwc[1]} with "
+                f"{color_hwc[2]} channel(s), expected {label.shape[0]}x{label.shape[1]} RGB "
+                "like the label"
+            )
         depth = read_image(paths["depth"], dtype=np.uint16, channels=1)
         if depth.shape != label.shape:
             raise DatasetError(
-                f"{paths['depth']}: size {depth.shape} differs from the label's {label.shape}"
+                f"{paths['depth']}: size {depth.shape} differs from the label's {label.shape} "
+                f"({paths['label'].name})"
             )
         depth_m = depth.astype(np.float32) / MM
         clean_m = None
         if paths["depth_clean"].is_file():
             clean_m = read_image(paths["depth_clean"], dtype=np.uint16, channels=1)
+            if clean_m.shape != label.shape:
+                raise DatasetError(
+                    f"{paths['depth_clean']}: size {clean_m.shape} differs from the label's "
+                    f"{label.shape}"
+                )
             clean_m = clean_m.astype(np.float32) / MM
         poses = meta["object_poses"]
         listed = {int(i) for i in meta["objects"]}
-        records, skipped = [], {}
+        records, skipped, ratios = [], {}, []
         H, W = label.shape
         for obj in label_ids(label):
             if obj - 1 not in self.class_names:
@@ -352,11 +419,7 @@ class DTTDMobileDataset(InstanceDataset):
             if obj not in listed:
                 skipped["not_in_meta_objects"] = skipped.get("not_in_meta_objects", 0) + 1
                 continue
-            T = np.asarray(poses[str(obj)], dtype=np.float64)
-            if T.shape != (4, 4):
-                raise DatasetError(f"{paths['meta']}: pose of object {obj} is not 4x4")
-            R, t = T[:3, :3], T[:3, 3]
-            check_pose(R, t, f"{paths['meta']} (object {obj})")
+            R, t = _pose(meta, obj, paths["meta"])
             tight = mask_bbox(label == obj)
             box = crop_box(tight, H, W)
             # every later test on the tight box only: the release's frames are 1920x1440
@@ -366,7 +429,8 @@ class DTTDMobileDataset(InstanceDataset):
             if n_valid < max(1, self.min_valid_pixels):
                 skipped["too_few_valid_pixels"] = skipped.get("too_few_valid_pixels", 0) + 1
                 continue
-            check_depth_units(d_m, mask, float(t[2]), f"{paths['depth']} (object {obj})")
+            where = f"{paths['depth']} (object {obj})"
+            ratios.append(check_depth_units(d_m, mask, float(t[2]), where, pose_file=paths["meta"]))
             da = float("nan") if clean_m is None else depth_add(d_m, clean_m[win], mask)
             records.append(
                 InstanceRecord(
@@ -381,7 +445,17 @@ class DTTDMobileDataset(InstanceDataset):
                     extra={"label_id": obj},
                 )
             )
+        check_frame_depth_units(ratios, f"{paths['depth']} (poses in {paths['meta'].name})")
+        # after the per-object checks (they say more), for frames where none applied
+        check_raw_depth_units(depth, paths["depth"], "millimetres")
         return records, skipped
+
+    def _frame_files(self, frame: str) -> list[Path]:
+        paths = frame_paths(self.root, frame)
+        return [paths[k] for k in ("meta", "label", "depth", "color", "depth_clean")]
+
+    def _frame_location(self, frame: str) -> Path:
+        return self.root / "data" / frame
 
     def _read_crop(self, rec: InstanceRecord) -> CropData:
         paths = frame_paths(self.root, rec.frame)

@@ -16,6 +16,12 @@ Layout (``root`` is the dataset root)::
 Split lines may carry the ``data/`` prefix (DenseFusion-style lists, which also list
 ``data_syn/`` frames) or not (the release's image sets); frame ids are normalised to the
 prefixed form, e.g. ``"data/0048/000001"``.
+
+Every frame is validated when the index is built (see :mod:`dttd.data.instances`): a bad file
+raises :class:`~dttd.data.instances.DatasetError` naming it. Units: metres = depth value /
+``factor_depth`` (10000 in the release); a depth image whose values are all below 10 or whose
+median under an object is more than 10x off the pose's ``z`` (3x for every object of a frame
+at once: a ``factor_depth`` of 1000) is refused.
 """
 
 from __future__ import annotations
@@ -35,10 +41,12 @@ from dttd.data.instances import (
     InstanceDataset,
     InstanceRecord,
     check_depth_units,
+    check_frame_depth_units,
     check_pose,
+    check_raw_depth_units,
     crop_box,
-    file_looks_complete,
     find_objects_file,
+    image_header,
     label_ids,
     load_points_xyz,
     mask_bbox,
@@ -77,12 +85,23 @@ def read_classes(path: str | os.PathLike) -> dict[int, str]:
     """0-based class index -> name from ``classes.txt`` (trailing newline optional)."""
     path = Path(path)
     try:
-        names = [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
-    except OSError as e:
+        names = [ln.strip() for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
+    except (OSError, UnicodeDecodeError) as e:
         raise DatasetError(f"{path}: cannot read the classes list ({e})") from None
     if not names:
         raise DatasetError(f"{path}: classes list is empty")
+    bad = [n for n in names if "/" in n or "\\" in n or "\x00" in n]
+    if bad:
+        raise DatasetError(f"{path}: class names must not contain path separators: {bad[:3]}")
     return dict(enumerate(names))
+
+
+def _array(meta: dict, key: str, path: Path) -> np.ndarray:
+    """``meta[key]`` as a float64 array, or a :class:`DatasetError` naming ``path``."""
+    try:
+        return np.asarray(meta[key], dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise DatasetError(f"{path}: '{key}' is not numeric ({type(e).__name__}: {e})") from None
 
 
 def normalize_frame(line: str) -> str:
@@ -232,7 +251,7 @@ class YCBVideoDataset(InstanceDataset):
         documented = YCB_CAMERAS[camera_for_frame(frame)]
         if "intrinsic_matrix" not in meta:
             return documented
-        K = np.asarray(meta["intrinsic_matrix"], dtype=np.float64)
+        K = _array(meta, "intrinsic_matrix", path)
         if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
             raise DatasetError(f"{path}: 'intrinsic_matrix' is not a valid 3x3 camera matrix")
         dev = np.abs(K[:2, :3] - documented[:2, :3]).max() / documented[0, 0]
@@ -251,8 +270,14 @@ class YCBVideoDataset(InstanceDataset):
         for key in ("poses", "cls_indexes", "factor_depth"):
             if key not in meta:
                 raise DatasetError(f"{paths['meta']}: meta has no '{key}'")
-        cls = np.asarray(meta["cls_indexes"]).astype(np.int64).ravel()
-        poses = np.asarray(meta["poses"], dtype=np.float64)
+        cls_f = _array(meta, "cls_indexes", paths["meta"]).ravel()
+        if cls_f.size == 0 or not np.all(np.isfinite(cls_f)) or np.any(cls_f != np.round(cls_f)):
+            raise DatasetError(
+                f"{paths['meta']}: 'cls_indexes' must be non-empty integer class ids, got "
+                f"{cls_f.tolist()}"
+            )
+        cls = cls_f.astype(np.int64)
+        poses = _array(meta, "poses", paths["meta"])
         if poses.ndim == 2:
             poses = poses[:, :, None]
         if poses.shape[:2] != (3, 4) or poses.shape[2] != cls.size:
@@ -260,16 +285,29 @@ class YCBVideoDataset(InstanceDataset):
                 f"{paths['meta']}: 'poses' has shape {poses.shape}, expected 3x4x{cls.size} "
                 "(one pose per cls_indexes entry)"
             )
-        factor = float(np.asarray(meta["factor_depth"]).ravel()[0])
-        if not factor > 0:
-            raise DatasetError(f"{paths['meta']}: factor_depth must be > 0, got {factor}")
+        factor_a = _array(meta, "factor_depth", paths["meta"]).ravel()
+        factor = float(factor_a[0]) if factor_a.size == 1 else float("nan")
+        if not (np.isfinite(factor) and factor > 0):
+            raise DatasetError(
+                f"{paths['meta']}: factor_depth must be one finite number > 0, got "
+                f"{factor_a.tolist()}"
+            )
         K = self._intrinsics(meta, frame, paths["meta"])
-        file_looks_complete(paths["color"])
         label = read_image(paths["label"], channels=1)
+        if label.dtype not in (np.uint8, np.uint16):
+            raise DatasetError(f"{paths['label']}: expected uint8 class ids, got {label.dtype}")
+        color_hwc = image_header(paths["color"])
+        if color_hwc[:2] != label.shape or color_hwc[2] not in (3, 4):
+            raise DatasetError(
+                f"{paths['color']}: colour image is {color_hwc[0]}x{color_hwc[1]} with "
+                f"{color_hwc[2]} channel(s), expected {label.shape[0]}x{label.shape[1]} RGB "
+                "like the label"
+            )
         depth = read_image(paths["depth"], dtype=np.uint16, channels=1)
         if depth.shape != label.shape:
             raise DatasetError(
-                f"{paths['depth']}: size {depth.shape} differs from the label's {label.shape}"
+                f"{paths['depth']}: size {depth.shape} differs from the label's {label.shape} "
+                f"({paths['label'].name})"
             )
         depth_m = depth.astype(np.float32) / factor
         in_label = set(label_ids(label))
@@ -282,21 +320,35 @@ class YCBVideoDataset(InstanceDataset):
             seg = _loadmat(seg_path, "PoseCNN result")
             if "labels" not in seg or "rois" not in seg:
                 raise DatasetError(f"{seg_path}: PoseCNN result needs 'labels' and 'rois'")
-            seg_labels = np.asarray(seg["labels"])
+            seg_labels = _array(seg, "labels", seg_path)
             if seg_labels.shape != label.shape:
                 raise DatasetError(f"{seg_path}: labels {seg_labels.shape} != image {label.shape}")
-            rois = np.asarray(seg["rois"]).reshape(-1, np.asarray(seg["rois"]).shape[-1])
+            rois = _array(seg, "rois", seg_path)
+            if rois.size and (rois.ndim != 2 or rois.shape[1] < 6):
+                raise DatasetError(
+                    f"{seg_path}: 'rois' has shape {rois.shape}, expected K x (>= 6) "
+                    "(batch, class, x1, y1, x2, y2, ...)"
+                )
+            if rois.size and not np.all(np.isfinite(rois[:, 1])):
+                raise DatasetError(f"{seg_path}: 'rois' has non-finite class ids")
             detected = {int(c) for c in rois[:, 1]} if rois.size else set()
-        records, skipped = [], {}
+        records, skipped, ratios = [], {}, []
         H, W = label.shape
         for k, c in enumerate(int(c) for c in cls):
             if c - 1 not in self.class_names:
                 raise DatasetError(f"{paths['meta']}: class {c} is not in {self.objects_file}")
             R, t = poses[:, :3, k], poses[:, 3, k]
             check_pose(R, t, f"{paths['meta']} (class {c})")
+            if t[2] <= 0:
+                raise DatasetError(
+                    f"{paths['meta']} (class {c}): object behind the camera (pose z = {t[2]:.4g} m)"
+                )
             gt_mask = label == c
             if gt_mask.any():
-                check_depth_units(depth_m, gt_mask, float(t[2]), f"{paths['depth']} (class {c})")
+                where = f"{paths['depth']} (class {c})"
+                ratios.append(
+                    check_depth_units(depth_m, gt_mask, float(t[2]), where, pose_file=paths["meta"])
+                )
             common = {"frame": frame, "obj_id": c - 1, "R": R.tolist(), "t": t.tolist(),
                       "K": K.tolist(), "extra": {"label_id": c, "factor_depth": factor}}  # fmt: skip
             if seg is None:
@@ -319,7 +371,13 @@ class YCBVideoDataset(InstanceDataset):
             records.append(
                 InstanceRecord(box=box, n_valid=n_valid, mask_source=str(seg_path), **common)
             )
+        check_frame_depth_units(ratios, f"{paths['depth']} (poses in {paths['meta'].name})")
+        # after the per-object checks (they say more), for frames where none applied
+        check_raw_depth_units(depth, paths["depth"], f"1/{factor:g} m")
         return records, skipped
+
+    def _frame_files(self, frame: str) -> list[Path]:
+        return list(self._paths(frame).values())
 
     def _read_crop(self, rec: InstanceRecord) -> CropData:
         paths = self._paths(rec.frame)
