@@ -226,8 +226,9 @@ class DTTDDataModule(L.LightningDataModule):
             return
         if self.root is not None:
             raise DatasetError(
-                f"{root}: data.root given for source=synthetic but it holds no generated "
-                "complete generated dataset (generator_config.json missing or not complete); unset data.root to generate one"
+                f"{root}: data.root is set for source=synthetic but holds no complete generated "
+                "dataset (generator_config.json missing or generation unfinished); unset "
+                "data.root to generate one under data_dir"
             )
         from dttd.data.synthetic import SyntheticConfig, generate_dataset
 

@@ -75,10 +75,11 @@ def _runtime(args, data_dir: Path) -> tuple[str, ...]:
 
 def _print_plan(plan, scale: str) -> None:
     shared = {k: v for k, v in plan.shared.items() if len(v) > 1}
-    done = len(plan.jobs) - len(plan.todo) - len(plan.running)
+    done = len(plan.jobs) - len(plan.todo) - len(plan.running) - len(plan.invalid)
     running = f", {len(plan.running)} running in another runner" if plan.running else ""
+    invalid = f", {len(plan.invalid)} with an invalid config (not run)" if plan.invalid else ""
     print(f"{len(plan.jobs)} distinct jobs ({sum(len(v) for v in plan.shared.values())} table "
-          f"cells; {len(shared)} jobs serve several tables), {done} finished{running}, "
+          f"cells; {len(shared)} jobs serve several tables), {done} finished{running}{invalid}, "
           f"{len(plan.todo)} to run.")  # fmt: skip
     if plan.datasets_to_generate:
         print(f"{len(plan.datasets_to_generate)} synthetic datasets to generate: "
@@ -114,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     plan = plan_run(jobs, datasets, root, args.scale, data_dir)
     _print_plan(plan, args.scale)
+    for job in plan.invalid:  # before any work: these are never launched, the others are
+        print(f"error: {describe_job(job)}: invalid config, not run: {job.error}", file=sys.stderr)
     if args.command == "estimate":
         for job in plan.todo:
             print(f"  to run: {describe_job(job)}  -> {root / 'jobs' / job.key}")

@@ -24,6 +24,7 @@ import itertools
 import json
 import math
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -154,7 +155,9 @@ class Job:
 
     ``params`` are the swept values other than the seed, as ``(key, value)`` pairs in sweep-file
     order (e.g. ``(("data.synthetic.lidar.strength", "0.25"),)``); ``overrides`` is the full
-    override list that defines the job (scale preset first).
+    override list that defines the job (scale preset first). ``error`` is set (and ``key`` is
+    ``invalid-<hash of the overrides>``) when the overrides do not give a valid config: such a
+    job is never launched, and its table cell says why.
     """
 
     sweep: str
@@ -163,6 +166,7 @@ class Job:
     seed: str | None
     overrides: tuple[str, ...]
     key: str = ""
+    error: str = ""
 
 
 def _split_sweeps(overrides: Sequence[str]) -> list[list[str]]:
@@ -333,16 +337,34 @@ def _synthetic_dataset_name(cfg: Any) -> str | None:
     return f"synthetic-{config_hash(SyntheticConfig.from_dict(synthetic))}"
 
 
-def _composes(overrides: Sequence[str]) -> bool:
+def _config_problem(overrides: Sequence[str]) -> str:
+    """Why ``overrides`` cannot run (``""`` when they compose and validate), in one line."""
     try:
-        compose_job_config(overrides)
-    except Exception:
-        return False
-    return True
+        cfg = compose_job_config(overrides)
+        _validate(cfg)
+    except Exception as err:  # Hydra and the schema raise several types; all mean "cannot run"
+        return _one_line(err)
+    return ""
+
+
+def _validate(cfg: Any) -> None:
+    """What ``src/train.py`` checks before any work (unknown keys, types, target arguments)."""
+    from dttd.lit.config import TrainConfig, validate_config
+
+    validate_config(cfg, TrainConfig)
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(line.strip() for line in str(err).splitlines() if line.strip())
+    return f"{type(err).__name__}: {text}"[:600]
 
 
 class KeyCache:
-    """``overrides -> (job key, dataset name)``, persisted in ``<root>/job_keys.json``."""
+    """``overrides -> (job key, dataset name, error)``, persisted in ``<root>/job_keys.json``.
+
+    Only valid jobs are cached; a job whose overrides do not compose or validate gets the key
+    ``invalid-<hash of its overrides>`` and the error message (recomputed on every run).
+    """
 
     def __init__(self, root: Path | None):
         self.path = None if root is None else Path(root) / "job_keys.json"
@@ -356,18 +378,34 @@ class KeyCache:
             if stored.get("fingerprint") == self.fingerprint:
                 self.entries = stored.get("entries", {})
 
-    def lookup_many(self, overrides_list: Sequence[Sequence[str]]) -> list[tuple[str, str | None]]:
-        """``(job key, synthetic dataset name or None)`` of each override list."""
+    def lookup_many(
+        self, overrides_list: Sequence[Sequence[str]]
+    ) -> list[tuple[str, str | None, str]]:
+        """``(job key, synthetic dataset name or None, error or "")`` of each override list."""
         names = [json.dumps(list(o)) for o in overrides_list]
         new = list(dict.fromkeys(n for n in names if n not in self.entries))
+        invalid: dict[str, list] = {}
         try:
             configs = compose_job_configs([json.loads(n) for n in new])
-        except Exception as err:  # Hydra raises several types; all mean "this job cannot run"
-            failing = next((n for n in new if not _composes(json.loads(n))), new[0] if new else "")
-            raise ValueError(f"cannot compose the job {failing}: {err}") from err
+            for cfg in configs:
+                _validate(cfg)
+        except Exception:  # some job cannot run: find which, one by one (the others still run)
+            configs = []
+            for name in new:
+                problem = _config_problem(json.loads(name))
+                if problem:
+                    invalid[name] = [f"invalid-{_hash(json.loads(name))}", None, problem]
+                    configs.append(None)
+                else:
+                    configs.append(compose_job_config(json.loads(name)))
         for name, cfg in zip(new, configs):
-            self.entries[name] = [_hash(identity_of(cfg)), _synthetic_dataset_name(cfg)]
-        return [tuple(self.entries[n]) for n in names]
+            if cfg is not None:
+                self.entries[name] = [_hash(identity_of(cfg)), _synthetic_dataset_name(cfg)]
+        out = []
+        for name in names:
+            key, dataset, *_ = invalid.get(name) or self.entries[name]
+            out.append((key, dataset, invalid[name][2] if name in invalid else ""))
+        return out
 
     def save(self) -> None:
         if self.path is None:
@@ -380,8 +418,8 @@ class KeyCache:
 def assign_keys(jobs: Sequence[Job], cache: KeyCache) -> tuple[list[Job], dict[str, str | None]]:
     """``jobs`` with their keys filled in, and ``key -> synthetic dataset name``."""
     keyed, datasets = [], {}
-    for job, (key, dataset) in zip(jobs, cache.lookup_many([j.overrides for j in jobs])):
-        keyed.append(Job(job.sweep, job.row, job.params, job.seed, job.overrides, key))
+    for job, (key, dataset, error) in zip(jobs, cache.lookup_many([j.overrides for j in jobs])):
+        keyed.append(Job(job.sweep, job.row, job.params, job.seed, job.overrides, key, error))
         datasets[key] = dataset
     cache.save()
     return keyed, datasets
@@ -412,18 +450,44 @@ class JobStatus:
 
 
 def job_status(directory: str | os.PathLike) -> JobStatus:
-    """What a job directory holds: finished results, a recorded failure, a partial run, nothing."""
+    """What a job directory holds: finished results, a recorded failure, a partial run, nothing.
+
+    A ``test/metrics.json`` that does not parse (a truncated write, a full disk) is not a result:
+    the job counts as failed, and the next run of the sweep runs it again.
+    """
     d = Path(directory)
     record = _read_record(d)
     seconds = record.get("seconds")
-    if (d / "test" / "metrics.json").is_file():
-        return JobStatus("done", str(d / "test" / "metrics.json"), seconds)
+    metrics = d / "test" / "metrics.json"
+    if metrics.is_file():
+        if _metrics_readable(metrics):
+            return JobStatus("done", str(metrics), seconds)
+        return JobStatus("failed", f"unreadable {metrics} (truncated or corrupt)", seconds)
     if record.get("status") == "failed":
         code = record.get("returncode")
-        return JobStatus("failed", f"exit {code}, see {d / 'runner.log'}", seconds)
+        return JobStatus("failed", f"{_exit_text(code)}, see {d / 'runner.log'}", seconds)
     if d.exists():
         return JobStatus("incomplete", f"interrupted or running, see {d}", seconds)
     return JobStatus("missing", "not run")
+
+
+def _metrics_readable(path: Path) -> bool:
+    try:
+        metrics = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(metrics, dict) and isinstance(metrics.get("all"), dict)
+
+
+def _exit_text(code: Any) -> str:
+    """``exit 1``, or ``killed by SIGKILL`` for a job that a signal ended (the OOM killer, ...)."""
+    if isinstance(code, int) and code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        return f"killed by {name}"
+    return f"exit {code}"
 
 
 def _read_record(d: Path) -> dict:
@@ -450,6 +514,7 @@ class Plan:
     jobs: list[Job]
     todo: list[Job]
     running: list[Job]  # held by another live runner on this host
+    invalid: list[Job]  # overrides that do not give a valid config: never launched
     datasets_to_generate: list[str]
     seconds_per_job: float
     seconds_per_dataset: float
@@ -483,7 +548,9 @@ def plan_run(
     shared: dict[str, list[str]] = {}
     for job in all_jobs:
         shared.setdefault(job.key, []).append(f"{job.sweep}: {job.row}")
-    unfinished = [j for j in jobs if job_status(job_dir(root, j.key)).state != "done"]
+    invalid = [j for j in jobs if j.error]
+    jobs_ok = [j for j in jobs if not j.error]
+    unfinished = [j for j in jobs_ok if job_status(job_dir(root, j.key)).state != "done"]
     running = [j for j in unfinished if running_elsewhere(job_dir(root, j.key))]
     todo = [j for j in unfinished if j not in running]
     missing = []
@@ -496,6 +563,7 @@ def plan_run(
         jobs=jobs,
         todo=todo,
         running=running,
+        invalid=invalid,
         datasets_to_generate=missing,
         seconds_per_job=measured or MEASURED_JOB_SECONDS[scale],
         seconds_per_dataset=MEASURED_DATASET_SECONDS[scale],
@@ -592,8 +660,14 @@ class RunOptions:
 
 def run_job(job: Job, root: Path, options: RunOptions = RunOptions()) -> JobStatus:
     """Run one job to completion in ``<root>/jobs/<key>/``; its output goes to ``runner.log``."""
+    if job.error:
+        raise ValueError(f"{describe_job(job)}: invalid config, not launched: {job.error}")
     directory = job_dir(root, job.key)
     directory.mkdir(parents=True, exist_ok=True)
+    metrics = directory / "test" / "metrics.json"
+    if metrics.is_file() and not _metrics_readable(metrics):
+        # A corrupt result of an earlier run: keep it for inspection, never count it as done.
+        os.replace(metrics, metrics.with_name("metrics.json.corrupt"))
     command = launch_command(job, directory, options.runtime, options.launcher)
     record = {
         "key": job.key,
@@ -630,7 +704,7 @@ def run_job(job: Job, root: Path, options: RunOptions = RunOptions()) -> JobStat
             log.write(f"\nkilled by the sweep runner after {options.timeout} s\n")
             returncode = -9
     seconds = round(time.perf_counter() - start, 1)
-    finished = (directory / "test" / "metrics.json").is_file()
+    finished = _metrics_readable(metrics)
     record.update(
         status="done" if returncode == 0 and finished else "failed",
         returncode=returncode,

@@ -74,6 +74,8 @@ def _read_json(path: Path) -> Any:
 def read_job(job: Job, root: str | os.PathLike) -> JobResult:
     """The status and outputs of ``job`` under ``root``; unreadable metrics count as failed."""
     directory = job_dir(root, job.key)
+    if job.error:
+        return JobResult(job, directory, JobStatus("failed", f"invalid config: {job.error}"))
     status = job_status(directory)
     result = JobResult(job, directory, status)
     if status.state != "done":
