@@ -23,10 +23,17 @@ train: true                 # fit the model
 test: true                  # then evaluate on the test split
 test_ckpt: best             # which weights to test after training: best | last
 ckpt_path: null             # resume: a checkpoint (last.ckpt) of an earlier run
+resume_in_place: true       # resume writes into that run's own directory (checkpoints, tables,
+                            # W&B); false: into this invocation's new output directory
 baseline: true              # also score the centroid + identity baseline on the test split
 
 loss:
   w: 0.015                  # initial weight of the confidence regulariser in L_ADD
+
+nonfinite_loss:             # a NaN / inf training loss
+  action: stop              # stop: error naming step, epoch, batch, frames | skip: skip the batch
+  max_consecutive: 10       # skip: stop after more than this many skipped batches in a row
+  max_fraction: 0.1         # skip: stop when more than this fraction of an epoch is skipped
 
 optim:
   lr: 1.0e-5

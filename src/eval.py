@@ -9,12 +9,13 @@ import hydra
 from omegaconf import DictConfig
 
 import dttd.lit.config  # noqa: F401  (registers the config schemas and resolvers)
-from dttd.lit.run import evaluate
+from dttd.lit.run import disk_errors, evaluate
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="eval")
 def main(cfg: DictConfig) -> None:
-    evaluate(cfg)
+    with disk_errors(cfg.paths.output_dir):  # a full disk: a message naming the run's dir
+        evaluate(cfg)
 
 
 if __name__ == "__main__":

@@ -10,12 +10,13 @@ import hydra
 from omegaconf import DictConfig
 
 import dttd.lit.config  # noqa: F401  (registers the config schemas and resolvers)
-from dttd.lit.run import train
+from dttd.lit.run import disk_errors, train
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
 def main(cfg: DictConfig) -> float | None:
-    summary = train(cfg)
+    with disk_errors(cfg.paths.output_dir):  # a full disk: a message naming the run's dir
+        summary = train(cfg)
     # Returned for Hydra sweepers that optimise a figure (pooled test ADD AUC).
     return summary["metrics"].get("test/add_auc")
 

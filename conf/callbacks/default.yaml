@@ -1,4 +1,5 @@
-# Checkpoints (last + best by validation ADD AUC), the DenseFusion-style decay, rich progress.
+# Checkpoints (last + best by validation ADD AUC), the DenseFusion-style decay, rich progress
+# (plus plain text lines when stdout is not a terminal).
 # (The learning rate is logged by the module as train/lr, with or without a logger.)
 model_checkpoint:           # best.ckpt: the best validation ADD AUC so far
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
@@ -29,6 +30,10 @@ progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar
   refresh_rate: 1
   leave: true
+text_progress:              # plain log lines (loss, ADD) when stdout is not a terminal (> log.txt)
+  _target_: dttd.lit.callbacks.TextProgress
+  every_n_steps: 50         # a line every this many training batches, and one per epoch
+  when: auto                # auto (not a terminal) | always | never
 model_summary:
   _target_: lightning.pytorch.callbacks.RichModelSummary
   max_depth: 1

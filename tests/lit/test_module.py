@@ -6,6 +6,8 @@ import csv
 import json
 
 import lightning.pytorch as pl
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -130,6 +132,7 @@ def test_seeded_runs_reproduce_and_resume_matches_uninterrupted(
     last = tmp_path / "cut" / "checkpoints" / "last.ckpt"
     assert torch.load(last, weights_only=False)["epoch"] == 0
     resumed = train(tiny_cfg(*overrides, f"ckpt_path={last}", output_dir=tmp_path / "resumed"))
+    assert resumed["output_dir"] == str((tmp_path / "cut").resolve())  # resume_in_place
 
     final = torch.load(resumed["last_ckpt"], weights_only=False)
     reference = torch.load(full["last_ckpt"], weights_only=False)
@@ -144,6 +147,29 @@ def test_seeded_runs_reproduce_and_resume_matches_uninterrupted(
     assert final["callbacks"]["DenseFusionDecay"] == reference["callbacks"]["DenseFusionDecay"]
     for key in ("test/add_auc", "test/adds_auc", "test/add_lt_2cm"):
         assert resumed["metrics"][key] == full["metrics"][key], key
+
+
+def test_resume_tests_the_same_best_checkpoint_as_an_uninterrupted_run(
+    tiny_cfg, tmp_path, bitwise_deterministic
+):
+    """Lightning forgets the best score when the checkpoint dir changes: resuming in place keeps
+    it, so the default ``test_ckpt=best`` tests the same weights."""
+    overrides = ("trainer.max_epochs=3",)
+    full = train(tiny_cfg(*overrides, output_dir=tmp_path / "full"))
+    with pytest.raises(RuntimeError, match="simulated interruption"):
+        train(tiny_cfg(*overrides, output_dir=tmp_path / "cut"), extra_callbacks=[_Interrupt(2)])
+    last = tmp_path / "cut" / "checkpoints" / "last.ckpt"
+    resumed = train(tiny_cfg(*overrides, f"ckpt_path={last}", output_dir=tmp_path / "new"))
+    assert Path(resumed["tested_ckpt"]).parent == (tmp_path / "cut" / "checkpoints").resolve()
+    for key in ("test/add_auc", "test/adds_auc", "test/add_lt_2cm"):
+        assert resumed["metrics"][key] == full["metrics"][key], key
+
+    elsewhere = train(
+        tiny_cfg(
+            *overrides, f"ckpt_path={last}", "resume_in_place=false", output_dir=tmp_path / "own"
+        )
+    )
+    assert elsewhere["output_dir"] == str(tmp_path / "own")
 
 
 def test_eval_from_checkpoint_reuses_the_run_config(tiny_cfg, tmp_path):

@@ -1,11 +1,15 @@
-"""Training callbacks and plugins: the DenseFusion-style decay, atomic checkpoint writes."""
+"""Training callbacks and plugins: the DenseFusion-style decay, plain-text progress, atomic
+checkpoint writes."""
 
 from __future__ import annotations
 
+import logging
 import os
+import sys
 import tempfile
+import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import lightning.pytorch as pl
 import torch
@@ -15,7 +19,7 @@ from lightning.pytorch.utilities import rank_zero_info
 
 from dttd.lit.schedule import WarmupCosineLR
 
-__all__ = ["AtomicCheckpointIO", "DenseFusionDecay"]
+__all__ = ["AtomicCheckpointIO", "DenseFusionDecay", "TextProgress", "remove_stale_temporaries"]
 
 
 class DenseFusionDecay(pl.Callback):
@@ -84,10 +88,95 @@ class DenseFusionDecay(pl.Callback):
         self.decay_epochs = list(state_dict["decay_epochs"])
 
 
-class AtomicCheckpointIO(TorchCheckpointIO):
-    """Write checkpoints to a temporary file next to the target, then rename it into place.
+class TextProgress(pl.Callback):
+    """Plain progress lines through ``logging`` (logger ``dttd.progress``) for non-terminal output.
 
-    An interrupted save (kill, full disk, pre-emption) never leaves a truncated ``last.ckpt``.
+    The rich progress bar draws nothing useful when stdout is not a terminal
+    (``python src/train.py > log.txt``, a batch job): then this callback logs one line every
+    ``every_n_steps`` training batches (epoch, batch, step, loss, ADD(S) of the best point, lr)
+    and one at the end of every epoch (epoch means of the training loss and ADD, the validation
+    ADD AUC and mean ADD). Under Hydra the lines go to the console and ``<run>/train.log``.
+
+    Args:
+        every_n_steps: a line every this many training batches (0: only the epoch lines).
+        when: ``auto`` (only when stdout is not a terminal), ``always`` or ``never``.
+    """
+
+    def __init__(
+        self, every_n_steps: int = 50, when: Literal["auto", "always", "never"] = "auto"
+    ) -> None:
+        if when not in ("auto", "always", "never"):
+            raise ValueError(f"TextProgress when must be auto, always or never, got {when!r}")
+        if every_n_steps < 0:
+            raise ValueError(f"TextProgress every_n_steps must be >= 0, got {every_n_steps}")
+        self.every_n_steps = int(every_n_steps)
+        self.when = when
+        self._out = logging.getLogger("dttd.progress")
+        self._start = time.perf_counter()
+
+    @property
+    def enabled(self) -> bool:
+        if self.when == "auto":
+            isatty = getattr(sys.stdout, "isatty", None)
+            return not (isatty is not None and isatty())
+        return self.when == "always"
+
+    @staticmethod
+    def _figures(trainer: pl.Trainer, names: dict[str, str]) -> str:
+        parts = []
+        for key, label in names.items():
+            value = trainer.callback_metrics.get(key)
+            if value is not None and torch.as_tensor(value).numel() == 1:
+                parts.append(f"{label} {float(value):.4g}")
+        return ", ".join(parts)
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self._start = time.perf_counter()
+
+    def _elapsed(self) -> str:
+        return f"{time.perf_counter() - self._start:.0f}s"
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        n = self.every_n_steps
+        if not (n and self.enabled and trainer.is_global_zero) or (batch_idx + 1) % n:
+            return
+        total = trainer.num_training_batches
+        total = str(total) if isinstance(total, int) else "?"
+        figures = self._figures(
+            trainer, {"train/loss_step": "loss", "train/add_dist_step": "ADD m", "train/lr": "lr"}
+        )
+        self._out.info(
+            f"epoch {trainer.current_epoch + 1}/{trainer.max_epochs} batch {batch_idx + 1}/"
+            f"{total} step {trainer.global_step}: {figures} [{self._elapsed()}]"
+        )
+
+    def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if not (self.enabled and trainer.is_global_zero) or trainer.sanity_checking:
+            return
+        figures = self._figures(
+            trainer,
+            {
+                "train/loss_epoch": "train loss",
+                "train/add_dist_epoch": "train ADD m",
+                "val/add_auc": "val ADD AUC",
+                "val/add_mean": "val mean ADD m",
+                "train/nonfinite_skipped": "skipped batches",
+            },
+        )
+        self._out.info(
+            f"epoch {trainer.current_epoch + 1}/{trainer.max_epochs} done, step "
+            f"{trainer.global_step}: {figures} [{self._elapsed()}]"
+        )
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Write checkpoints atomically and read them with ``weights_only=True``.
+
+    A save goes to a temporary file in the target's directory (``.last.ckpt.<random>.tmp``), is
+    flushed and fsynced, renamed over the target with ``os.replace`` and the directory is fsynced:
+    an interrupted save (SIGKILL, full disk, pre-emption) leaves the previous ``last.ckpt`` intact.
+    The temporary files of saves that were killed are removed by the next save of the same target.
+    (Reading is ``dttd.lit.run.read_checkpoint``: ``weights_only`` and checks with clear errors.)
     """
 
     def save_checkpoint(
@@ -101,8 +190,10 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             return
         target = Path(path)
         target.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(target)
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
         try:
+            os.fchmod(fd, 0o666 & ~_umask())  # mkstemp creates 0600; a checkpoint is a normal file
             with os.fdopen(fd, "wb") as f:
                 torch.save(checkpoint, f)
                 f.flush()
@@ -111,3 +202,32 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
+        _fsync_dir(target.parent)
+
+
+def remove_stale_temporaries(target: Path) -> list[Path]:
+    """Delete the temporary files that killed saves of ``target`` left behind; return them."""
+    stale = sorted(target.parent.glob(f".{target.name}.*.tmp"))
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return stale
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Make a rename in ``directory`` durable (a no-op where directories cannot be opened)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)

@@ -35,6 +35,7 @@ __all__ = [
     "EvalConfig",
     "LossConfig",
     "NetConfig",
+    "NonfiniteLossConfig",
     "OptimConfig",
     "PathsConfig",
     "TrainConfig",
@@ -127,6 +128,15 @@ class OptimConfig:
 
 
 @dataclass
+class NonfiniteLossConfig:
+    """What a NaN / inf training loss does (``DTTDLitModule``'s ``nonfinite``)."""
+
+    action: str = "stop"  # stop: error naming step, epoch, batch, frames | skip: skip the step
+    max_consecutive: int = 10  # skip: stop after more than this many skipped batches in a row
+    max_fraction: float = 0.1  # skip: stop when more than this fraction of an epoch is skipped
+
+
+@dataclass
 class PathsConfig:
     root_dir: str = MISSING
     data_dir: str = MISSING
@@ -163,10 +173,12 @@ class TrainConfig(_RunConfig):
     train: bool = True
     test: bool = True
     test_ckpt: str = "best"  # weights tested after training: best | last
+    resume_in_place: bool = True  # a resumed run writes into the checkpoint's own run dir
     baseline: bool = True  # also evaluate the centroid + identity baseline on the test split
     cdl: CDLConfig = MISSING
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
+    nonfinite_loss: NonfiniteLossConfig = field(default_factory=NonfiniteLossConfig)
 
 
 @dataclass
@@ -178,6 +190,7 @@ class EvalConfig(_RunConfig):
     cdl: Any = None
     loss: Any = None
     optim: Any = None
+    nonfinite_loss: Any = None
     train: Any = None
     test: Any = None
     test_ckpt: Any = None
@@ -222,7 +235,7 @@ def _check_schema(cfg: DictConfig, schema: type) -> None:
     try:
         merged = OmegaConf.merge(base, plain)
         # Resolve the typed part so e.g. a bool field fed by an interpolation is checked too.
-        for name in ("model", "cdl", "loss", "optim"):
+        for name in ("model", "cdl", "loss", "optim", "nonfinite_loss"):
             node = merged.get(name)
             if isinstance(node, DictConfig):
                 OmegaConf.to_container(node, resolve=True)
@@ -323,6 +336,17 @@ def validate_config(cfg: DictConfig, schema: type = TrainConfig) -> None:
         if cfg.cdl.reference not in ("cad", "cad_posed", "depth", "none"):
             raise ConfigError(
                 f"cdl.reference must be cad, cad_posed, depth or none, got {cfg.cdl.reference!r}"
+            )
+        nonfinite = cfg.nonfinite_loss
+        if nonfinite.action not in ("stop", "skip"):
+            raise ConfigError(
+                f"nonfinite_loss.action must be stop or skip, got {nonfinite.action!r}"
+                f"{_suggest(str(nonfinite.action), ('stop', 'skip'))}"
+            )
+        if nonfinite.max_consecutive < 0 or not 0.0 <= nonfinite.max_fraction <= 1.0:
+            raise ConfigError(
+                "nonfinite_loss needs max_consecutive >= 0 and 0 <= max_fraction <= 1, got "
+                f"{nonfinite.max_consecutive} and {nonfinite.max_fraction}"
             )
         if cfg.test_ckpt not in ("best", "last"):
             raise ConfigError(f"test_ckpt must be best or last, got {cfg.test_ckpt!r}")

@@ -10,7 +10,15 @@ Logged names: ``train/loss``, ``train/loss_add``, ``train/loss_chamfer``, ``trai
 ``train/lr``; ``{val,test}/add_auc``, ``adds_auc``, ``add_s_auc``, ``add_lt_1cm``, ``add_lt_2cm``,
 ``adds_lt_1cm``, ``adds_lt_2cm``, and ``val/add_mean`` (mean ADD(S) of the predicted poses over the
 validation instances, metres, from PoseMetrics: the DenseFusion decay criterion), ``val/loss``;
-``test_baseline/*`` for the centroid + identity baseline.
+``test_baseline/*`` for the centroid + identity baseline; ``train/nonfinite_skipped`` (batches
+skipped so far for a non-finite loss, with ``nonfinite_loss.action=skip``).
+
+A non-finite loss (NaN or inf in any loss part) is handled as ``nonfinite_loss`` says:
+``stop`` raises :class:`NonFiniteLossError` naming the step, epoch, batch, the non-finite parts and
+the batch's frames and objects (the checkpoints on disk are those from before); ``skip`` skips the
+optimiser step of that batch (the network's buffers, e.g. BatchNorm statistics, are restored),
+counts it, and stops once ``max_consecutive`` batches in a row or more than ``max_fraction`` of an
+epoch's batches were skipped.
 """
 
 from __future__ import annotations
@@ -33,7 +41,7 @@ from dttd.lit.baseline import centroid_baseline
 from dttd.lit.outputs import to_builtin, write_test_outputs
 from dttd.lit.schedule import WarmupCosineLR
 
-__all__ = ["METRIC_KEYS", "DTTDLitModule"]
+__all__ = ["METRIC_KEYS", "DTTDLitModule", "NonFiniteLossError"]
 
 #: PoseMetrics figures logged per stage (pooled over all instances).
 METRIC_KEYS = (
@@ -47,6 +55,14 @@ METRIC_KEYS = (
     "add_s_lt_1cm",
     "add_s_lt_2cm",
 )
+
+
+#: The default handling of a non-finite loss (``conf/train.yaml``'s ``nonfinite_loss``).
+NONFINITE_DEFAULTS = {"action": "stop", "max_consecutive": 10, "max_fraction": 0.1}
+
+
+class NonFiniteLossError(RuntimeError):
+    """A NaN or inf training loss (``nonfinite_loss.action=stop``, or too many skipped)."""
 
 
 def _rng_state() -> dict[str, Any]:
@@ -84,6 +100,8 @@ class DTTDLitModule(pl.LightningModule):
         preset: name of the scale preset, recorded with the hyperparameters.
         baseline: also score the centroid + identity baseline in the test stage.
         num_classes: fixed class count; ``None`` takes it from the datamodule.
+        nonfinite: ``{"action": stop|skip, "max_consecutive": int, "max_fraction": float}``
+            (see the module docstring); ``None``: stop.
     """
 
     def __init__(
@@ -95,6 +113,7 @@ class DTTDLitModule(pl.LightningModule):
         preset: str = "",
         baseline: bool = True,
         num_classes: int | None = None,
+        nonfinite: Mapping[str, Any] | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -109,10 +128,17 @@ class DTTDLitModule(pl.LightningModule):
         self.output_dir: Path | None = None  # where the test stage writes its tables
         self.test_summary: dict[str, Any] | None = None  # filled at the end of a test stage
         self.run_info: dict[str, Any] = {}  # extra fields for test/metrics.json
+        self.checkpoint_source: str | None = None  # the file a fit resumes from (for messages)
         self.val_loss = MeanMetric()
         # Kept in a plain dict so they stay out of state_dict (see the module docstring).
         self._metrics: dict[str, Any] = {}
         self._test_frames: list[str] = []
+        self.nonfinite = {**NONFINITE_DEFAULTS, **dict(nonfinite or {})}
+        if self.nonfinite["action"] not in ("stop", "skip"):
+            raise ValueError(f"nonfinite_loss.action must be stop or skip: {self.nonfinite}")
+        self.nonfinite_skipped = 0  # batches skipped for a non-finite loss (whole run)
+        self._skipped_in_epoch = 0
+        self._consecutive_skipped = 0
         if num_classes is not None:
             self.build(num_classes)
 
@@ -176,10 +202,23 @@ class DTTDLitModule(pl.LightningModule):
     def _loss(self, out: Mapping[str, torch.Tensor], batch: Mapping[str, Any]):
         return self.loss_fn(out, batch, self.symmetric_lut[batch["obj_id"]])
 
-    def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor:
+    def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor | None:
+        skip = self.nonfinite["action"] == "skip"
+        buffers = [(b, b.detach().clone()) for b in self.net.buffers()] if skip else None
         out = self(batch)
         parts = self._loss(out, batch)
         bs = int(batch["obj_id"].shape[0])
+        keys = [k for k in ("loss", "add", "chamfer") if k in parts]
+        finite = torch.isfinite(torch.stack([parts[k].detach().float() for k in keys])).tolist()
+        bad = [k for k, ok in zip(keys, finite, strict=True) if not ok]  # one device sync
+        if self._any_rank(bool(bad)):
+            if not skip:
+                raise NonFiniteLossError(self._nonfinite_message(batch, batch_idx, parts, bad))
+            with torch.no_grad():  # leave no trace of the batch (BatchNorm running statistics)
+                for buf, saved in buffers:
+                    buf.copy_(saved)
+            return self._skip_batch(batch, batch_idx, parts, bad)
+        self._consecutive_skipped = 0
         log = dict(on_step=True, on_epoch=True, batch_size=bs, sync_dist=True)
         self.log("train/loss", parts["loss"], prog_bar=True, **log)
         self.log("train/loss_add", parts["add"], **log)
@@ -188,7 +227,95 @@ class DTTDLitModule(pl.LightningModule):
         self.log("train/w", float(self.loss_fn.w), on_step=True, on_epoch=False, batch_size=bs)
         lr = self.trainer.optimizers[0].param_groups[0]["lr"] if self.trainer.optimizers else 0.0
         self.log("train/lr", lr, on_step=True, on_epoch=False, batch_size=bs)
+        if skip:
+            self._log_skipped(bs)
         return parts["loss"]
+
+    # ---------------------------------------------------------------- non-finite losses
+    def _any_rank(self, flag: bool) -> bool:
+        """``flag`` on any process (all ranks must skip or stop together, or DDP hangs)."""
+        if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
+            return flag
+        value = torch.tensor([float(flag)], device=self.device)
+        dist.all_reduce(value, op=dist.ReduceOp.MAX)
+        return bool(value.item() > 0)
+
+    def _log_skipped(self, bs: int) -> None:
+        self.log(
+            "train/nonfinite_skipped",
+            float(self.nonfinite_skipped),
+            on_step=True,
+            on_epoch=False,
+            batch_size=bs,
+        )
+
+    def _where(self, batch_idx: int) -> str:
+        return (
+            f"global step {self.trainer.global_step} (epoch {self.trainer.current_epoch}, "
+            f"batch {batch_idx})"
+        )
+
+    def _nonfinite_message(self, batch, batch_idx: int, parts, bad: list[str]) -> str:
+        values = ", ".join(f"{k}={float(parts[k].detach().float().mean())}" for k in bad)
+        frames = [str(f) for f in batch.get("frame", [])]
+        obj_ids = [int(i) for i in batch["obj_id"].tolist()]
+        culprits = []
+        for i in range(len(obj_ids)):
+            for key, value in batch.items():
+                if (
+                    isinstance(value, torch.Tensor)
+                    and value.is_floating_point()
+                    and value.shape[:1] == batch["obj_id"].shape
+                    and not bool(torch.isfinite(value[i]).all())
+                ):
+                    name = frames[i] if i < len(frames) else f"#{i}"
+                    culprits.append(f"{name} obj {obj_ids[i]} ({key})")
+        inputs = f"; non-finite inputs: {culprits}" if culprits else ""
+        if not bad:
+            values = "on another process"
+        return (
+            f"non-finite training loss at {self._where(batch_idx)}: {values}; batch frames "
+            f"{frames}, obj_id {obj_ids}{inputs}. The checkpoints on disk are from before this "
+            "step. Set nonfinite_loss.action=skip to skip such batches (counted, capped)."
+        )
+
+    def _skip_batch(self, batch, batch_idx: int, parts, bad: list[str]) -> None:
+        self.nonfinite_skipped += 1
+        self._skipped_in_epoch += 1
+        self._consecutive_skipped += 1
+        cfg = self.nonfinite
+        message = self._nonfinite_message(batch, batch_idx, parts, bad).split(". The ")[0]
+        rank_zero_warn(f"skipping the batch ({self.nonfinite_skipped} skipped so far): {message}")
+        self._log_skipped(int(batch["obj_id"].shape[0]))
+        batches = self.trainer.num_training_batches
+        too_many = (
+            isinstance(batches, int)
+            and batches > 0
+            and self._skipped_in_epoch > float(cfg["max_fraction"]) * batches
+        )
+        if self._consecutive_skipped > int(cfg["max_consecutive"]) or too_many:
+            limit = (
+                f"more than nonfinite_loss.max_consecutive={cfg['max_consecutive']} batches in "
+                "a row"
+                if not too_many
+                else f"{self._skipped_in_epoch} of this epoch's {batches} batches, more than "
+                f"nonfinite_loss.max_fraction={cfg['max_fraction']}"
+            )
+            raise NonFiniteLossError(
+                f"stopping: {self.nonfinite_skipped} batches skipped for a non-finite loss, "
+                f"{limit} (last at {self._where(batch_idx)}); the run has diverged or the data "
+                f"holds bad samples. Last: {message}"
+            )
+        return None
+
+    def on_train_epoch_start(self) -> None:
+        self._skipped_in_epoch = 0
+
+    def on_train_end(self) -> None:
+        if self.nonfinite_skipped:
+            rank_zero_warn(
+                f"{self.nonfinite_skipped} training batches were skipped for a non-finite loss"
+            )
 
     def _update_pose_metric(self, name: str, R, t, batch: Mapping[str, Any]) -> None:
         self._metric(name).update(
@@ -353,10 +480,20 @@ class DTTDLitModule(pl.LightningModule):
             "num_classes": self.hparams.num_classes,
             "wandb_run_id": run_ids[0] if run_ids else None,
             "rng": _rng_state(),
+            "nonfinite_skipped": int(self.nonfinite_skipped),
         }
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         state = checkpoint.get("dttd", {})
+        trained = (checkpoint.get("hyper_parameters") or {}).get("num_classes")
+        if trained is not None and self.hparams.num_classes not in (None, trained):
+            raise ValueError(
+                f"{self.checkpoint_source or 'the checkpoint'}: its network has {trained} classes "
+                f"but this data has {self.hparams.num_classes}: it was trained on another dataset"
+            )
+        if self._trainer is not None and self.trainer.state.fn == "fit":
+            # Resuming continues the run's count (a test checkpoint must not replace it).
+            self.nonfinite_skipped = int(state.get("nonfinite_skipped", 0))
         if "loss_w" in state:
             self.loss_fn.w = float(state["loss_w"])
         # The global RNGs drive the training data order, augmentation and dropout: restoring them

@@ -6,9 +6,12 @@ compose API, and so the entry points stay thin.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import pickle
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +23,7 @@ from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import Logger, WandbLogger
 from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
-from lightning.pytorch.utilities import rank_zero_info, rank_zero_only
+from lightning.pytorch.utilities import rank_zero_info, rank_zero_only, rank_zero_warn
 from omegaconf import DictConfig, OmegaConf, open_dict
 from torch.utils.data import DataLoader
 
@@ -35,7 +38,13 @@ from dttd.lit.config import (
 from dttd.lit.module import DTTDLitModule
 from dttd.utils.console import print_config_tree, print_preset, print_summary
 
-__all__ = ["evaluate", "load_run_config", "train"]
+__all__ = [
+    "CheckpointError",
+    "evaluate",
+    "load_run_config",
+    "read_checkpoint",
+    "train",
+]
 
 
 # --------------------------------------------------------------------------------------------
@@ -99,15 +108,94 @@ def _module_kwargs(cfg: DictConfig) -> dict[str, Any]:
         "optim": resolved["optim"],
         "preset": str(cfg.preset),
         "baseline": bool(cfg.baseline),
+        "nonfinite": resolved.get("nonfinite_loss"),
     }
 
 
-def _read_checkpoint(path: str | Path) -> dict[str, Any]:
-    # Our own checkpoints hold plain Python + tensors + numpy RNG state: not weights-only.
-    return torch.load(path, map_location="cpu", weights_only=False)
+class CheckpointError(ConfigError):
+    """A checkpoint file that cannot be used: unreadable, foreign, unsafe or of another config."""
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Read a DTTDLitModule checkpoint with ``weights_only=True``; a clear error naming the file
+    for a missing, truncated or corrupt file, a file that needs unsafe unpickling (arbitrary
+    Python objects: refused), and a file that is not a Lightning / DTTDLitModule checkpoint."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    size = path.stat().st_size
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+        if "unsupported global" in str(err).lower():
+            detail = next((line for line in lines if "Unsupported global" in line), lines[0])
+            raise CheckpointError(
+                f"{path}: refused: loading it needs unsafe unpickling (it holds Python objects "
+                f"beyond tensors and plain containers: {detail[:200]}). Checkpoints written by "
+                "this platform load with weights_only=True; do not load files you do not trust."
+            ) from None
+        detail = next((line for line in lines if "Unsupported" in line), lines[-1] if lines else "")
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint ({size} bytes; corrupt or not a torch file: "
+            f"{detail[:200]})"
+        ) from None
+    except Exception as err:  # torch raises RuntimeError, EOFError, ValueError, ... for bad files
+        message = str(err).strip().splitlines()
+        raise CheckpointError(
+            f"{path}: cannot read the checkpoint ({size} bytes; truncated or corrupt?): "
+            f"{type(err).__name__}: {message[0] if message else ''}"
+        ) from None
+    if not isinstance(checkpoint, dict) or not {"state_dict", "pytorch-lightning_version"} <= set(
+        checkpoint
+    ):
+        keys = sorted(map(str, checkpoint))[:8] if isinstance(checkpoint, dict) else None
+        raise CheckpointError(
+            f"{path}: not a Lightning checkpoint (a {type(checkpoint).__name__}"
+            f"{f' with keys {keys}' if keys else ''}; expected state_dict, "
+            "pytorch-lightning_version, ...)"
+        )
+    hparams = checkpoint.get("hyper_parameters")
+    if not isinstance(hparams, dict) or not isinstance(hparams.get("net"), dict):
+        raise CheckpointError(
+            f"{path} holds no DTTDLitModule hyper_parameters (net, cdl, ...): not a "
+            "DTTDLitModule checkpoint of this platform"
+        )
+    return checkpoint
+
+
+def check_resume_config(path: str | Path, checkpoint: dict[str, Any], cfg: DictConfig) -> None:
+    """Refuse to resume a checkpoint of another network; warn on other changed hyperparameters."""
+    trained = checkpoint["hyper_parameters"]
+    asked = _module_kwargs(cfg)
+    net_diff = _diff(trained["net"], asked["net"])
+    if net_diff:
+        raise CheckpointError(
+            f"{path}: the checkpoint is a {_variant(trained['net'])} network but this run "
+            f"configures {_variant(asked['net'])} (differs in {net_diff}): resume with the "
+            "checkpoint's own model config"
+        )
+    changed: dict[str, str] = {}
+    for key in ("cdl", "loss", "optim", "preset"):
+        if key in trained and trained[key] != asked.get(key):
+            for sub in _diff(trained[key], asked[key]):
+                old = trained[key].get(sub) if sub else trained[key]
+                new = asked[key].get(sub) if sub else asked[key]
+                changed[f"{key}.{sub}" if sub else key] = f"{old!r} -> {new!r}"
+    if changed:
+        rank_zero_warn(f"{path}: resuming with changed settings (checkpoint -> now): {changed}")
+
+
+def _diff(a: Any, b: Any) -> list[str]:
+    if not (isinstance(a, dict) and isinstance(b, dict)):
+        return [""] if a != b else []
+    return sorted(str(k) for k in set(a) | set(b) if a.get(k) != b.get(k))
 
 
 def _build_loggers(cfg: DictConfig, resume_run_id: str | None) -> list[Logger]:
+    """The configured loggers, started. W&B never blocks the run: an online W&B run without an
+    API key or without a reachable server falls back to offline logging (with a warning), so the
+    run goes on and its local outputs are written; ``wandb sync`` uploads it later."""
     if not cfg.get("logger"):
         return []
     logger_cfg = cfg.logger.copy()
@@ -115,11 +203,106 @@ def _build_loggers(cfg: DictConfig, resume_run_id: str | None) -> list[Logger]:
         with open_dict(logger_cfg):
             logger_cfg.wandb.id = resume_run_id
             logger_cfg.wandb.resume = "allow"
-    loggers = _instantiate_group(logger_cfg)
     hparams = resolved_container(cfg)
-    for logger in loggers:
+    loggers = []
+    for node in logger_cfg.values():
+        if not (isinstance(node, DictConfig) and "_target_" in node):
+            continue
+        if _is_wandb(node):
+            loggers.append(_start_wandb(node, hparams))
+            continue
+        logger = instantiate(node)
         logger.log_hyperparams(hparams)
+        loggers.append(logger)
     return loggers
+
+
+#: Seconds to wait for the W&B server (connection probe, then ``wandb.init``) before going offline.
+WANDB_CONNECT_TIMEOUT = 5.0
+WANDB_INIT_TIMEOUT = 30  # WANDB_INIT_TIMEOUT in the environment wins
+
+
+def _is_wandb(node: DictConfig) -> bool:
+    return str(node.get("_target_", "")).rsplit(".", 1)[-1] == "WandbLogger"
+
+
+def _wandb_offline(node: DictConfig) -> bool:
+    mode = os.environ.get("WANDB_MODE", "").lower()
+    return bool(node.get("offline")) or mode in ("offline", "dryrun", "disabled")
+
+
+def _wandb_online_problem() -> str | None:
+    """Why an online W&B run cannot start here (no API key, server unreachable), or None."""
+    import netrc
+    import socket
+    from urllib.parse import urlsplit
+
+    url = os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai").rstrip("/")
+    parts = urlsplit(url if "://" in url else f"https://{url}")
+    host = parts.hostname or "api.wandb.ai"
+    if not (os.environ.get("WANDB_API_KEY") or os.environ.get("WANDB_IDENTITY_TOKEN_FILE")):
+        try:
+            path = os.environ.get("NETRC") or os.path.join(os.path.expanduser("~"), ".netrc")
+            found = netrc.netrc(path).authenticators(host) if os.path.isfile(path) else None
+        except (OSError, netrc.NetrcParseError):
+            found = None
+        if not found:
+            return f"no W&B API key for {host} (set WANDB_API_KEY or run `wandb login`)"
+    if any(os.environ.get(v) for v in ("HTTPS_PROXY", "https_proxy", "HTTP_PROXY", "http_proxy",
+                                       "ALL_PROXY", "all_proxy")):  # fmt: skip
+        return None  # the connection goes through a proxy: let wandb.init (bounded) find out
+    port = parts.port or (80 if parts.scheme == "http" else 443)
+    try:
+        with socket.create_connection((host, port), timeout=WANDB_CONNECT_TIMEOUT):
+            return None
+    except OSError as err:
+        return f"the W&B server {url} is unreachable ({err})"
+
+
+def _offline_wandb_node(node: DictConfig) -> DictConfig:
+    offline = node.copy()
+    with open_dict(offline):
+        offline.offline = True
+        offline.mode = "offline"  # explicit: wandb keeps the settings of a failed online start
+        if "log_model" in offline:
+            offline.log_model = False  # nothing can be uploaded offline
+    return offline
+
+
+def _start_wandb(node: DictConfig, hparams: dict) -> Logger:
+    """A started W&B logger: online if asked and possible, else offline (with a warning)."""
+    online = not _wandb_offline(node)
+    problem = _wandb_online_problem() if online else None
+    if problem:
+        rank_zero_warn(f"W&B: {problem}; logging OFFLINE instead (upload later: wandb sync).")
+        node, online = _offline_wandb_node(node), False
+    if online:
+        os.environ.setdefault("WANDB_INIT_TIMEOUT", str(WANDB_INIT_TIMEOUT))
+    logger = instantiate(node)
+    try:
+        logger.log_hyperparams(hparams)  # starts the W&B run (wandb.init)
+    except Exception as err:  # wandb raises UsageError, CommError, AuthenticationError, ...
+        if not online:
+            raise
+        first = (str(err).strip().splitlines() or [""])[0]
+        rank_zero_warn(
+            f"W&B: the online run could not start ({type(err).__name__}: {first}); "
+            "logging OFFLINE instead (upload later: wandb sync)."
+        )
+        _finish_wandb_quietly()
+        logger = instantiate(_offline_wandb_node(node))
+        logger.log_hyperparams(hparams)
+    return logger
+
+
+def _finish_wandb_quietly() -> None:
+    try:
+        import wandb
+
+        if wandb.run is not None:
+            wandb.finish(exit_code=1)
+    except Exception:  # a failed online start may leave nothing to finish
+        pass
 
 
 def _finish(loggers: Sequence[Logger]) -> None:
@@ -137,7 +320,7 @@ def _prepare_run(cfg: DictConfig, schema: type) -> Path:
         warnings.filterwarnings("ignore", message=".*does not have many workers.*")
         warnings.filterwarnings("ignore", message=".*recommended to use `self.log.*sync_dist.*")
     output_dir = Path(cfg.paths.output_dir)
-    output_dir.mkdir(parents=True, exist_ok=True)
+    check_output_dir(output_dir)
     print_preset(cfg)
     if cfg.extras.print_config:
         print_config_tree(cfg, save_to=output_dir / "config_tree.log")
@@ -146,6 +329,77 @@ def _prepare_run(cfg: DictConfig, schema: type) -> Path:
     if cfg.seed is not None:
         pl.seed_everything(int(cfg.seed), workers=True)
     return output_dir
+
+
+class OutputDirError(ConfigError):
+    """The run's output directory cannot hold the run: not creatable, not writable, disk full."""
+
+
+class DiskFullError(OSError):
+    """The disk filled up while the run wrote its outputs (the message names the directory)."""
+
+
+#: A run refuses to start with less free space than this (MB) on its output directory's disk;
+#: the environment variable DTTD_MIN_FREE_MB overrides it (0: no check).
+MIN_FREE_MB = 100
+
+
+def check_output_dir(output_dir: Path) -> None:
+    """Create ``output_dir`` and make sure it is writable and has room, before any work starts."""
+    import shutil
+    import tempfile
+
+    try:
+        output_dir.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=output_dir)
+        try:
+            os.write(fd, b"x")
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+            os.unlink(probe)
+    except OSError as err:
+        raise OutputDirError(
+            f"the output directory {output_dir} is not writable: {err.strerror or err} "
+            f"({err.filename or output_dir}). Choose another with hydra.run.dir=... (or "
+            "paths.output_dir=...)."
+        ) from None
+    minimum = float(os.environ.get("DTTD_MIN_FREE_MB", MIN_FREE_MB))
+    free_mb = shutil.disk_usage(output_dir).free / 2**20
+    if minimum > 0 and free_mb < minimum:
+        raise OutputDirError(
+            f"the disk of the output directory {output_dir} is (nearly) full: {free_mb:.0f} MB "
+            f"free, a run needs at least {minimum:.0f} MB for its checkpoints and tables. Free "
+            "some space or choose another directory (DTTD_MIN_FREE_MB sets the minimum)."
+        )
+
+
+@contextlib.contextmanager
+def disk_errors(output_dir: str | os.PathLike) -> Iterator[None]:
+    """Turn "no space left on device" (and quota) errors into :class:`DiskFullError` naming the
+    output directory, the file being written and the checkpoints that are still intact."""
+    import errno
+    import shutil
+
+    try:
+        yield
+    except OSError as err:
+        if err.errno not in (errno.ENOSPC, errno.EDQUOT) or isinstance(err, DiskFullError):
+            raise
+        out = Path(output_dir)
+        try:
+            free = f"{shutil.disk_usage(out).free / 2**20:.0f} MB free now"
+        except OSError:
+            free = "free space unknown"
+        intact = sorted(str(p) for p in (out / "checkpoints").glob("*.ckpt"))
+        kept = f"checkpoints written before, intact: {intact}" if intact else "no checkpoint yet"
+        where = f" writing {err.filename}" if err.filename else ""
+        raise DiskFullError(
+            err.errno,
+            f"disk full (no space left on device){where} while the run wrote its outputs under "
+            f"{out} ({free}); the run stopped. The {kept}. Free some space and resume with "
+            f"ckpt_path={out / 'checkpoints' / 'last.ckpt'}",
+        ) from err
 
 
 def _checkpoint_paths(trainer: pl.Trainer) -> tuple[str | None, str | None]:
@@ -180,23 +434,29 @@ def _make_trainer(cfg: DictConfig, callbacks: list, loggers: list) -> pl.Trainer
 # --------------------------------------------------------------------------------------------
 def train(cfg: DictConfig, extra_callbacks: Sequence[pl.Callback] = ()) -> dict[str, Any]:
     """Fit (optionally resuming from ``cfg.ckpt_path``) and test; return the figures and paths."""
+    _continue_in_run_dir(cfg)
     output_dir = _prepare_run(cfg, TrainConfig)
     start = time.perf_counter()
     resume_id = None
     if cfg.ckpt_path:
-        resume_id = _read_checkpoint(cfg.ckpt_path).get("dttd", {}).get("wandb_run_id")
+        checkpoint = read_checkpoint(cfg.ckpt_path)
+        check_resume_config(cfg.ckpt_path, checkpoint, cfg)
+        resume_id = (checkpoint.get("dttd") or {}).get("wandb_run_id")
+        del checkpoint
         rank_zero_info(f"Resuming from {cfg.ckpt_path} (W&B run id {resume_id})")
 
     dm = build_datamodule(cfg.data)
     module = DTTDLitModule(**_module_kwargs(cfg))
     module.output_dir = output_dir
+    module.checkpoint_source = str(cfg.ckpt_path) if cfg.ckpt_path else None
     callbacks = [*_instantiate_group(cfg.get("callbacks")), *extra_callbacks]
     loggers = _build_loggers(cfg, resume_id)
     trainer = _make_trainer(cfg, callbacks, loggers)
 
     if cfg.train:
-        trainer.fit(module, datamodule=dm, ckpt_path=cfg.ckpt_path)
+        trainer.fit(module, datamodule=dm, ckpt_path=cfg.ckpt_path, weights_only=True)
     fit_seconds = time.perf_counter() - start
+    skipped = module.nonfinite_skipped
     metrics = _scalars(trainer.callback_metrics)  # the test stage replaces callback_metrics
     # Read now: testing from a checkpoint restores the callbacks' state of that moment.
     best_ckpt, last_ckpt = _checkpoint_paths(trainer)
@@ -211,8 +471,9 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[pl.Callback] = ()) -> dict[
             "fit_seconds": round(fit_seconds, 1),
             "epochs_trained": trainer.current_epoch,
             "global_step": trainer.global_step,
+            "nonfinite_skipped": skipped,
         }
-        trainer.test(module, datamodule=dm, ckpt_path=tested_ckpt, weights_only=False)
+        trainer.test(module, datamodule=dm, ckpt_path=tested_ckpt, weights_only=True)
     _finish(loggers)
     summary = {
         "output_dir": str(output_dir),
@@ -221,6 +482,7 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[pl.Callback] = ()) -> dict[
         "tested_ckpt": tested_ckpt,
         "metrics": {**metrics, **_scalars(trainer.callback_metrics)},
         "test": module.test_summary,
+        "nonfinite_skipped": skipped,
         "seconds": round(time.perf_counter() - start, 1),
     }
     wandb_dir = [str(lg.save_dir) + "/wandb" for lg in loggers if isinstance(lg, WandbLogger)]
@@ -231,6 +493,34 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[pl.Callback] = ()) -> dict[
         extra_paths=[("W&B (offline)", d) for d in wandb_dir],
     )
     return summary
+
+
+def checkpoint_run_dir(ckpt_path: str | Path) -> Path | None:
+    """``<run>/checkpoints/last.ckpt`` -> ``<run>``, when ``<run>`` is a run's output directory."""
+    ckpt = Path(ckpt_path).resolve()
+    run_dir = ckpt.parent.parent
+    if ckpt.parent.name == "checkpoints" and (run_dir / "config_resolved.yaml").is_file():
+        return run_dir
+    return None
+
+
+def _continue_in_run_dir(cfg: DictConfig) -> None:
+    """Point ``paths.output_dir`` at the resumed run's own directory (``resume_in_place``).
+
+    Checkpoints, tables and loggers then continue where the interrupted run left them, and
+    Lightning keeps the best-checkpoint state (it drops it when the checkpoint dir changes), so a
+    resumed run ends exactly as an uninterrupted one. This invocation's Hydra directory keeps
+    only its own launch log.
+    """
+    if not cfg.get("ckpt_path") or not cfg.get("resume_in_place", True) or not cfg.get("train"):
+        return
+    run_dir = checkpoint_run_dir(cfg.ckpt_path)
+    here = Path(cfg.paths.output_dir).resolve()
+    if run_dir is None or run_dir == here:
+        return
+    rank_zero_info(f"Resuming in the run's own directory {run_dir} (resume_in_place=true)")
+    with open_dict(cfg):
+        cfg.paths.output_dir = str(run_dir)
 
 
 # --------------------------------------------------------------------------------------------
@@ -315,10 +605,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     ckpt_path = cfg.get("ckpt_path")
     if not ckpt_path or not Path(str(ckpt_path)).is_file():
         raise ConfigError(f"ckpt_path={ckpt_path!r}: give the checkpoint of a training run")
-    checkpoint = _read_checkpoint(ckpt_path)
-    hparams = checkpoint.get("hyper_parameters")
-    if hparams is None:
-        raise ConfigError(f"{ckpt_path} holds no hyper_parameters: not a DTTDLitModule checkpoint")
+    checkpoint = read_checkpoint(ckpt_path)
+    hparams = checkpoint["hyper_parameters"]
     run_cfg = load_run_config(ckpt_path)
     if run_cfg is None:
         # No saved run config next to the checkpoint: its hyperparameters define the model.
@@ -363,7 +651,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     dm = build_datamodule(cfg.data)
     loggers = _build_loggers(cfg, None)
     trainer = _make_trainer(cfg, [], loggers)
-    trainer.test(module, datamodule=dm, ckpt_path=str(ckpt_path), weights_only=False)
+    trainer.test(module, datamodule=dm, ckpt_path=str(ckpt_path), weights_only=True)
     _finish(loggers)
     result["metrics"] = _scalars(trainer.callback_metrics)
     result["test"] = module.test_summary

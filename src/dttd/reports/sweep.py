@@ -70,7 +70,7 @@ RUNTIME_OVERRIDES: tuple[str, ...] = ("logger=csv", "callbacks.progress_bar.refr
 
 #: Config keys that do not change a job's result, removed before hashing.
 _IGNORED_KEYS = ("hydra", "paths", "logger", "extras", "task_name", "tags", "gff", "ckpt_path")
-_IGNORED_CALLBACKS = ("progress_bar", "model_summary")
+_IGNORED_CALLBACKS = ("progress_bar", "model_summary", "text_progress")
 
 #: Seconds per job for the up-front estimate, until this sweep root has timings of its own.
 #: cpu: ablation_cpu job (m8p4+GFF, 3 epochs) on the 2-core development machine, 105 s of CPU

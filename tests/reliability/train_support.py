@@ -1,0 +1,102 @@
+"""Shared pieces of the training / checkpoint reliability tests: tiny configs and CLI runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import DictConfig, open_dict
+
+import dttd.lit.config  # noqa: F401  (registers schemas and resolvers)
+
+REPO = Path(__file__).resolve().parents[2]
+HERE = Path(__file__).resolve().parent
+TINY = ("experiment=tiny", "logger=none", "callbacks.progress_bar.refresh_rate=0")
+_DATA: dict[str, Path] = {}
+
+
+def compose_train(overrides: Sequence[str], output_dir: Path, data_dir: Path) -> DictConfig:
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        groups = {o.split("=", 1)[0] for o in overrides}
+        base = [o for o in TINY if o.split("=", 1)[0] not in groups]
+        cfg = compose("train", overrides=[*base, *overrides])
+    with open_dict(cfg):
+        cfg.paths.output_dir = str(output_dir)
+        cfg.paths.work_dir = str(REPO)
+        cfg.paths.data_dir = str(data_dir)
+    return cfg
+
+
+def tiny_data(tmp_path_factory) -> Path:
+    """The tiny synthetic dataset, generated once per session."""
+    if "dir" not in _DATA:
+        from hydra.utils import instantiate
+
+        data_dir = tmp_path_factory.mktemp("data")
+        dm = instantiate(compose_train((), tmp_path_factory.mktemp("gen"), data_dir).data)
+        dm.prepare_data()
+        _DATA["dir"] = data_dir
+    return _DATA["dir"]
+
+
+@pytest.fixture
+def one_thread():
+    """One thread and torch's native kernels: seeded CPU runs agree bit for bit (as the CLI runs
+    of the suite, which run with OMP_NUM_THREADS=1)."""
+    threads, mkldnn = torch.get_num_threads(), torch.backends.mkldnn.enabled
+    torch.set_num_threads(1)
+    torch.backends.mkldnn.enabled = False
+    yield
+    torch.set_num_threads(threads)
+    torch.backends.mkldnn.enabled = mkldnn
+
+
+def run_train_cli(
+    run_dir: Path, data_dir: Path, *overrides: str, timeout: float = 240
+) -> subprocess.CompletedProcess:
+    """``src/train.py`` of the tiny preset in ``run_dir`` (stdout is a pipe, not a terminal)."""
+    env = {
+        **os.environ,
+        "WANDB_MODE": "offline",
+        "WANDB_SILENT": "true",
+        "OMP_NUM_THREADS": "1",
+        "PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]),
+    }
+    return subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "src" / "train.py"),
+            *TINY,
+            f"paths.data_dir={data_dir}",
+            f"hydra.run.dir={run_dir}",
+            *overrides,
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+
+
+def read_test_metrics(run_dir: Path) -> dict:
+    return json.loads((Path(run_dir) / "test" / "metrics.json").read_text())["all"]
+
+
+def weights(path: Path) -> dict:
+    return torch.load(path, weights_only=True)["state_dict"]
+
+
+def same_weights(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def stray_temporaries(run_dir: Path) -> list[Path]:
+    return sorted((Path(run_dir) / "checkpoints").glob(".*.tmp"))
