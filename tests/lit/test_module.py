@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import csv
 import json
-
-import lightning.pytorch as pl
 from pathlib import Path
 
+import lightning.pytorch as pl
 import pytest
 import torch
 
