@@ -1,8 +1,10 @@
 # @package _global_
 # Sweep preset for `make ablation` on a 2-core CPU: the CPU preset's widths (experiment=cpu) on a
-# smaller synthetic dataset, with 64 points, 48-px crops, 3 epochs and fp32, so one ablation job
-# trains and tests in under two minutes and the four paper-table sweeps (46 distinct jobs with 2
-# seeds) fit in about 90 minutes. Its figures show trends at smoke scale, not the paper's numbers.
+# smaller synthetic dataset (400 training frames, ~1.7k instances), 64 points, 48-px crops, batch
+# 24 and 3 epochs (~215 optimiser steps: the main job's validation ADD reaches most of its gain in
+# its first 215 steps), fp32, so one ablation job trains and tests in about two minutes and the
+# four paper-table sweeps (34 distinct jobs with 2 seeds) fit in 90 minutes. Its figures show
+# trends at smoke scale, not the paper's numbers.
 # fp32, like the CPU preset: on CPUs without bf16 units (AVX512-BF16/AMX) autocast to bf16 made a
 # training step of this model 3-5x slower (measured on the development machine).
 defaults:
@@ -10,22 +12,22 @@ defaults:
   - _self_
 
 preset: ablation_cpu
-preset_description: CPU widths, 200 synthetic training frames, 64 points, 3 epochs, fp32 (sweeps)
+preset_description: CPU widths, 400 synthetic training frames, 64 points, 3 epochs, fp32 (sweeps)
 
 data:
   num_points: 64
   crop_size: 48
   num_model_points: 128
-  batch_size: 16
-  eval_batch_size: 32
+  batch_size: 24
+  eval_batch_size: 64
   synthetic:
-    num_train_frames: 200
-    num_val_frames: 30
+    num_train_frames: 400
+    num_val_frames: 40
     num_test_frames: 60
 
 trainer:
   max_epochs: 3
-  max_time: "00:00:20:00"   # safety net only (3 epochs take 2-5 min): the test stage always runs
+  max_time: "00:00:20:00"   # safety net only (3 epochs take 2-4 min): the test stage always runs
   precision: 32-true
   log_every_n_steps: 10
 

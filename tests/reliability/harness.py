@@ -143,9 +143,14 @@ def terminal_summary(terminalreporter, config) -> None:
         terminalreporter.write_line(f"reliability report: {report}")
 
 
+def _short_paths(text: str) -> str:
+    """Pytest's per-test temp dirs as ``<tmp>/`` (the report is read by people, not diffed)."""
+    return re.sub(r"/tmp/pytest-of-[^/]+/pytest-\d+/[^/ ]+/", "<tmp>/", text)
+
+
 def markdown_report(results: list[CaseResult]) -> str:
     lines = ["| area | case | result | detail |", "|---|---|---|---|"]
     for r in sorted(results, key=lambda r: (r.area, r.case)):
-        detail = r.detail.replace("|", "\\|").replace("\n", " ")
+        detail = _short_paths(r.detail).replace("|", "\\|").replace("\n", " ")
         lines.append(f"| {r.area} | {r.case} | {_LABELS[r.outcome]} | {detail} |")
     return "\n".join(lines) + "\n"
