@@ -31,7 +31,8 @@ def block(
 
 def write_done_job(root: Path, job: Job, figures: dict, per_object: dict | None = None,
                    instances: list[tuple[float, float, float]] | None = None,
-                   strength: float = 1.0, preset: str = "ablation_cpu") -> Path:  # fmt: skip
+                   strength: float = 1.0, preset: str = "ablation_cpu",
+                   baseline: dict | None = None) -> Path:  # fmt: skip
     """A finished job: ``figures`` is the pooled block, ``per_object`` name -> block,
     ``instances`` (add, adds, depth_add) rows of per_instance.csv."""
     d = job_dir(root, job.key)
@@ -39,6 +40,8 @@ def write_done_job(root: Path, job: Job, figures: dict, per_object: dict | None 
     per_object = per_object or {"mac_cheese_modified": figures}
     metrics = {"all": figures, "mean_of_objects": figures, "per_object": per_object,
                "run": {"preset": preset, "fit_seconds": 1.0}}  # fmt: skip
+    if baseline is not None:  # the centroid + identity baseline's pooled block
+        metrics["baseline"] = {"description": "centroid + identity", "all": baseline}
     (d / "test" / "metrics.json").write_text(json.dumps(metrics))
     rows = [{"object": k, **v} for k, v in per_object.items()]
     rows += [{"object": "all (pooled)", **figures}, {"object": "mean of objects", **figures}]

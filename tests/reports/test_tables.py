@@ -183,3 +183,26 @@ def test_published_rows_are_the_papers():
     assert published_row(None, "x") is None
     with pytest.raises(KeyError, match="no published row"):
         published_row("gff", "M8P4+GFF")
+
+
+def test_baseline_row_per_swept_value_from_the_jobs_test_splits(tmp_path):
+    spec = SweepSpec("robustness_noise", "noise", (RowSpec("M8P4"),), published_table=None)
+    jobs = []
+    for strength, base in (("0.03", 30.0), ("1.0", 12.0)):
+        for seed in ("0", "1"):
+            job = Job("robustness_noise", "M8P4", (("data.synthetic.lidar.strength", strength),),
+                      seed, (), f"s{strength}-{seed}")  # fmt: skip
+            write_done_job(tmp_path, job, block(50.0, 90.0, 5.0, 40.0), strength=float(strength),
+                           baseline=block(base, 40.0, 0.0, 1.0))  # fmt: skip
+            jobs.append(job)
+    failed = Job("robustness_noise", "M8P4", (("data.synthetic.lidar.strength", "2.0"),), "0",
+                 (), "s2-0")  # fmt: skip
+    write_failed_job(tmp_path, failed)
+    table = build_table(spec, collect([*jobs, failed], tmp_path), tmp_path)
+    baselines = [r for r in table.rows if r.is_baseline]
+    # One per swept value that has a finished job (a failed group has no baseline to show).
+    assert [dict(r.params)["data.synthetic.lidar.strength"] for r in baselines] == ["0.03", "1.0"]
+    assert baselines[0].stat("add_auc") == (30.0, 0.0) and baselines[1].stat("add_auc")[0] == 12.0
+    md = to_markdown(table)
+    assert "| baseline: centroid + identity R | 1.0 | 12.00 ± 0.00 |" in md
+    assert "no training" in md

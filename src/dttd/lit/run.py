@@ -519,6 +519,8 @@ def _continue_in_run_dir(cfg: DictConfig) -> None:
     if run_dir is None or run_dir == here:
         return
     rank_zero_info(f"Resuming in the run's own directory {run_dir} (resume_in_place=true)")
+    # Lightning warns about a non-empty checkpoint dir; here that is the point.
+    warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty")
     with open_dict(cfg):
         cfg.paths.output_dir = str(run_dir)
 

@@ -164,7 +164,9 @@ def robustness_plot(
             continue
         x, y = [p[0] for p in pts], [p[1] for p in pts]
         err = [p[2] or 0.0 for p in pts]
-        ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=label)
+        # The trivial baseline (reports.tables.BASELINE_LABEL) as a reference line, not a method.
+        style = dict(color="0.45", linestyle="--") if label.startswith("baseline") else {}
+        ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=label, **style)
     _reference_lines(ax)
     ax.set(
         xscale="log", xlabel="mean depth-ADD of the test set (m)", ylabel=f"{metric_name} (x100)"

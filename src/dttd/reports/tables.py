@@ -121,13 +121,18 @@ class TableRow:
     params: tuple[tuple[str, str], ...]
     published: Mapping[str, float] | None
     results: list[JobResult] = field(default_factory=list)
+    #: the centroid + identity-rotation baseline scored by these jobs on their test splits
+    is_baseline: bool = False
 
     @property
     def finished(self) -> list[JobResult]:
         return [r for r in self.results if r.done]
 
+    def _figures(self, result: JobResult) -> Mapping[str, Any]:
+        return (result.metrics.get("baseline") or {}) if self.is_baseline else result.metrics
+
     def stat(self, key: str, block: str = "all") -> tuple[float | None, float | None]:
-        return mean_std([(r.metrics.get(block) or {}).get(key) for r in self.finished])
+        return mean_std([(self._figures(r).get(block) or {}).get(key) for r in self.finished])
 
     @property
     def state(self) -> str:
@@ -141,6 +146,8 @@ class TableRow:
 
     def status_text(self) -> str:
         """``2/2 seeds`` plus one note per unfinished job (its state and where to look)."""
+        if self.is_baseline:
+            return f"no training; scored in {len(self.finished)} jobs on their test splits"
         text = f"{len(self.finished)}/{len(self.results)} seeds"
         notes = []
         for r in self.results:
@@ -167,6 +174,29 @@ class Table:
         return any(row.stat("depth_add")[0] is not None for row in self.rows)
 
 
+#: Label of the rows that put the trivial baseline beside the measured variants.
+BASELINE_LABEL = "baseline: centroid + identity R"
+
+
+def _baseline_rows(rows: Sequence[TableRow] | Any) -> dict[tuple, TableRow]:
+    """One baseline row per swept-parameter group, from the jobs that scored it.
+
+    Every job scores the centroid + identity baseline on its own test split (``metrics.json``'s
+    ``baseline`` block); jobs of a group share their data, so the row shows what "learned" means
+    at the table's scale.
+    """
+    out: dict[tuple, TableRow] = {}
+    for row in list(rows):
+        for result in row.finished:
+            if not (result.metrics.get("baseline") or {}).get("all"):
+                continue
+            group = ("__baseline__", row.params)
+            if group not in out:
+                out[group] = TableRow(BASELINE_LABEL, row.params, None, is_baseline=True)
+            out[group].results.append(result)
+    return out
+
+
 def build_table(
     spec: SweepSpec, results: Sequence[JobResult], root: str | os.PathLike = ""
 ) -> Table:
@@ -182,6 +212,7 @@ def build_table(
             published = published_row(spec.published_table, published_of.get(job.row))
             rows[group] = TableRow(job.row, job.params, published)
         rows[group].results.append(result)
+    rows.update(_baseline_rows(rows.values()))
     param_keys: list[str] = []
     for row in rows.values():
         for key, _ in row.params:
