@@ -206,3 +206,9 @@ def test_baseline_row_per_swept_value_from_the_jobs_test_splits(tmp_path):
     md = to_markdown(table)
     assert "| baseline: centroid + identity R | 1.0 | 12.00 ± 0.00 |" in md
     assert "no training" in md
+    # Per-object tables and per-instance figures come from the variants' own files only.
+    from dttd.reports.tables import build_per_object_table
+
+    variants = build_per_object_table(table).variants
+    assert len(variants) == 3 and not any(r.is_baseline for r in variants)  # incl. the failed one
+    assert len(table.rows) == 5

@@ -73,13 +73,13 @@ def _figure(report: Report, name: str, make: Callable[[], object]) -> None:
 def _accuracy_figures(report: Report, table: Table) -> None:
     from dttd.reports.plots import accuracy_curves, pooled_instances
 
-    if len(table.rows) > MAX_CURVE_ROWS:
+    if len(table.method_rows) > MAX_CURVE_ROWS:
         return
 
     def make():
         series = {
             _row_name(row): pooled_instances(_per_instance_paths(row.results))
-            for row in table.rows
+            for row in table.method_rows
             if row.finished
         }
         if not series:
@@ -98,8 +98,8 @@ def _robustness_figures(report: Report, table: Table) -> None:
 
     def shadow():
         series = {}
-        for label in labels:
-            results = [r for row in table.rows if row.label == label for r in row.results]
+        for label in dict.fromkeys(row.label for row in table.method_rows):
+            results = [r for row in table.method_rows if row.label == label for r in row.results]
             if any(r.done for r in results):
                 series[label] = pooled_instances(_per_instance_paths(results))
         if not series:

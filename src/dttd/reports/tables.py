@@ -170,6 +170,12 @@ class Table:
     provenance: list[str]
 
     @property
+    def method_rows(self) -> list[TableRow]:
+        """The measured variants without the baseline rows (whose jobs' per-instance and
+        per-object files hold the variants' predictions, not the baseline's)."""
+        return [row for row in self.rows if not row.is_baseline]
+
+    @property
     def show_depth_add(self) -> bool:
         return any(row.stat("depth_add")[0] is not None for row in self.rows)
 
@@ -471,7 +477,7 @@ class PerObjectTable:
 def build_per_object_table(table: Table) -> PerObjectTable:
     """The per-object view of ``table``'s rows (rows with swept values are labelled by them)."""
     names = set()
-    for row in table.rows:
+    for row in table.method_rows:
         for r in row.finished:
             names.update(e.get("object") for e in r.per_object or [] if e.get("object"))
     objects = _object_order([n for n in names if n not in _SUMMARY_ROWS])
@@ -479,7 +485,7 @@ def build_per_object_table(table: Table) -> PerObjectTable:
     return PerObjectTable(
         name=f"{table.name}_per_object",
         title=f"{table.title}: per object",
-        variants=list(table.rows),
+        variants=table.method_rows,
         objects=objects,
         provenance=table.provenance,
     )
