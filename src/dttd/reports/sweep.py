@@ -73,12 +73,12 @@ _IGNORED_KEYS = ("hydra", "paths", "logger", "extras", "task_name", "tags", "gff
 _IGNORED_CALLBACKS = ("progress_bar", "model_summary", "text_progress")
 
 #: Seconds per job for the up-front estimate, until this sweep root has timings of its own.
-#: cpu: ablation_cpu job (m8p4+GFF, 3 epochs) on the 2-core development machine, 105 s of CPU
-#: time with one thread (231 s wall while other work shared the cores); tiny: a tiny job there.
+#: cpu: the median ablation_cpu job of a full `make ablation` on the 2-core development machine
+#: (34 jobs, 74-128 s each, median 104 s; 2026-12-13); tiny: a tiny job there.
 #: paper: a guess for one GPU (100 epochs of DTTD-Mobile), refined by the first finished job.
-MEASURED_JOB_SECONDS: dict[str, float] = {"cpu": 110.0, "tiny": 20.0, "paper": 6 * 3600.0}
+MEASURED_JOB_SECONDS: dict[str, float] = {"cpu": 104.0, "tiny": 20.0, "paper": 6 * 3600.0}
 #: Seconds to generate one synthetic dataset at each scale (the first job on it pays them):
-#: cpu: 290 frames of 320x240 in about 20 s with 2 workers.
+#: cpu: 500 frames of 320x240 in 16-17 s with 2 workers, plus indexing.
 MEASURED_DATASET_SECONDS: dict[str, float] = {"cpu": 25.0, "tiny": 5.0, "paper": 600.0}
 
 
