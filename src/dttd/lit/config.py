@@ -194,6 +194,7 @@ class EvalConfig(_RunConfig):
     train: Any = None
     test: Any = None
     test_ckpt: Any = None
+    resume_in_place: Any = None
 
 
 def register_configs() -> None:
