@@ -8,6 +8,7 @@ import json
 import pytest
 
 from dttd.reports.__main__ import main
+from dttd.reports.tables import BASELINE_LABEL
 
 from .conftest import run_reports
 
@@ -25,7 +26,9 @@ def test_tiny_gff_sweep_writes_tables_and_figures(tiny_gff_sweep):
         for ext in ("png", "pdf"):
             assert (reports / "figures" / f"{name}.{ext}").stat().st_size > 1000, name
     rows = list(csv.DictReader(open(reports / "ablation_gff.csv")))
-    assert [r["variant"] for r in rows] == ["M8P4", "M8P4 + GFF"]
+    assert [r["variant"] for r in rows] == ["M8P4", "M8P4 + GFF", BASELINE_LABEL]
+    baseline, rows = rows[-1], rows[:-1]
+    assert baseline["state"] == "done" and 0 <= float(baseline["add_auc_mean"]) <= 100
     assert all(r["state"] == "done" and 0 <= float(r["add_auc_mean"]) <= 100 for r in rows)
     assert [float(r["add_auc_published"]) for r in rows] == [72.03, 73.31]
     md = (reports / "ablation_gff.md").read_text()
@@ -48,7 +51,7 @@ def test_rerun_reuses_finished_jobs_and_tables_rebuild_without_training(
     assert {p: p.stat().st_mtime for p in root.glob("jobs/*/test/metrics.json")} == stamps
     # Two seeds asked for: seed 1 was never run and shows as a marked gap, seed 0 stays.
     assert main(["tables", *common, "--reports", str(tmp_path / "r2")]) == 0
-    assert "2 rows, 2 incomplete" in capsys.readouterr().out
+    assert "2 rows (+ baseline), 2 incomplete" in capsys.readouterr().out
     md = (tmp_path / "r2" / "ablation_gff.md").read_text()
     assert md.count("1/2 seeds; seed=1: missing (not run)") == 2
 

@@ -132,8 +132,12 @@ def main(argv: list[str] | None = None) -> int:
     report = build_reports(specs, jobs, root, reports_dir, args.scale, figures=not args.no_figures)
     print(f"Reports in {reports_dir} ({len(report.files)} files):")
     for name, table in report.tables.items():
-        gaps = [row for row in table.rows if row.state != "done"]
-        print(f"  {name}: {len(table.rows)} rows" + (f", {len(gaps)} incomplete" if gaps else ""))
+        gaps = [row for row in table.method_rows if row.state != "done"]
+        baseline = " (+ baseline)" if len(table.rows) > len(table.method_rows) else ""
+        print(
+            f"  {name}: {len(table.method_rows)} rows{baseline}"
+            + (f", {len(gaps)} incomplete" if gaps else "")
+        )
     for name, reason in report.skipped.items():
         print(f"  figure {name} not drawn: {reason}")
     failed = [

@@ -180,7 +180,7 @@ def _index(report: Report, scale: str, root: Path) -> str:
         "## Tables",
     ]
     for name, table in report.tables.items():
-        states = [row.state for row in table.rows]
+        states = [row.state for row in table.method_rows]
         gaps = sum(s != "done" for s in states)
         note = f" ({gaps} of {len(states)} rows incomplete)" if gaps else ""
         lines.append(f"- `{name}.md` / `.tex` / `.csv`: {table.title}{note}")
