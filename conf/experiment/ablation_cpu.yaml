@@ -20,6 +20,7 @@ data:
   num_model_points: 128
   batch_size: 24
   eval_batch_size: 64
+  cache_crops: none         # the measured sweep ran without the CPU preset's crop cache (job keys)
   synthetic:
     num_train_frames: 400
     num_val_frames: 40

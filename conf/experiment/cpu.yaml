@@ -42,6 +42,10 @@ data:
   batch_size: 32
   eval_batch_size: 64
   num_workers: 1
+  # Decode every crop once into RAM (~tens of MB here): the worker then only samples and
+  # augments, and leaves the second core to training. Measured on the main job: 76-85 s per
+  # epoch against ~125 s without (same figures; training is deterministic).
+  cache_crops: preload
 
 optim:
   lr: 1.0e-3
