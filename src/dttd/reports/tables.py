@@ -339,6 +339,14 @@ def markdown_table(headers: Sequence[str], body: Sequence[Sequence[str]]) -> str
     return "\n".join(lines) + "\n"
 
 
+def markdown_section(
+    title: str, headers: Sequence[str], body: Sequence[Sequence[str]], notes: Sequence[str]
+) -> str:
+    """``## title``, the table, then one bullet per note (the layout of every report table)."""
+    bullets = "\n".join(f"- {n}" for n in notes)
+    return f"## {title}\n\n{markdown_table(headers, body)}\n{bullets}\n"
+
+
 def _published_note(has_published: bool) -> str:
     if not has_published:
         return "The paper publishes no table for this sweep."
@@ -356,13 +364,7 @@ def to_markdown(table: Table) -> str:
         _published_note(table.has_published),
         *table.provenance,
     ]
-    return (
-        f"## {table.title}\n\n"
-        + markdown_table(headers, body)
-        + "\n"
-        + "\n".join(f"- {n}" for n in notes)
-        + "\n"
-    )
+    return markdown_section(table.title, headers, body, notes)
 
 
 _LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
@@ -529,13 +531,7 @@ def per_object_markdown(t: PerObjectTable) -> str:
         "reproduced here.",
         *t.provenance,
     ]
-    return (
-        f"## {t.title}\n\n"
-        + markdown_table(headers, body)
-        + "\n"
-        + "\n".join(f"- {n}" for n in notes)
-        + "\n"
-    )
+    return markdown_section(t.title, headers, body, notes)
 
 
 def per_object_latex(t: PerObjectTable) -> str:
