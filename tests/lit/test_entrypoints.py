@@ -109,10 +109,29 @@ def test_ddp_metrics_match_single_process_eval(tiny_cli, tiny_data_dir, tmp_path
     single = _metrics(eval_dir)
     assert single["run"]["world_size"] == 1
     assert ddp["all"]["count"] == single["all"]["count"] == count
-    assert ddp["all"] == single["all"] and ddp["per_object"] == single["per_object"]
+    # AUCs and rates must be exactly equal. The median pose errors take one instance's value, so
+    # they carry the ~1e-8 float32 round-off between DDP's kernels (one thread per process, no
+    # oneDNN) and the single process's; the per-instance CSV below is equal to its 6 digits.
+    medians = ("rot_err_median", "trans_err_median")
+    for ddp_block, single_block in [
+        (ddp["all"], single["all"]),
+        *((ddp["per_object"][k], single["per_object"].get(k)) for k in ddp["per_object"]),
+    ]:
+        assert set(ddp_block) == set(single_block or {})
+        assert {k: v for k, v in ddp_block.items() if k not in medians} == {
+            k: v for k, v in single_block.items() if k not in medians
+        }
+        for k in medians:
+            assert ddp_block[k] == pytest.approx(single_block[k], rel=1e-6)
+    assert list(ddp["per_object"]) == list(single["per_object"])
     assert torch.load(ckpt, weights_only=True)["dttd"]["num_classes"] == 10
     with open(run_dir / "test" / "per_instance.csv") as f:
         ddp_rows = sorted(map(tuple, csv.reader(f)))
     with open(eval_dir / "test" / "per_instance.csv") as f:
         single_rows = sorted(map(tuple, csv.reader(f)))
-    assert ddp_rows == single_rows
+    assert len(ddp_rows) == len(single_rows) and ddp_rows[0][-2] == "rot_err_deg"  # the header
+    for a, b in zip(ddp_rows, single_rows, strict=True):
+        assert a[:-2] == b[:-2]  # frame, class, ADD, ADD-S, ADD(S), depth-ADD: equal digits
+        if a[-2] != "rot_err_deg":  # the pose errors carry float32 round-off (see above)
+            assert float(a[-2]) == pytest.approx(float(b[-2]), abs=1e-3)
+            assert float(a[-1]) == pytest.approx(float(b[-1]), abs=2e-6)

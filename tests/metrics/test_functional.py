@@ -10,7 +10,17 @@ import torch
 from scipy.spatial import cKDTree
 
 from dttd.geometry import random_rotation
-from dttd.metrics.functional import accuracy_curve, add, add_s, adds, auc, rate
+from dttd.metrics.functional import (
+    accuracy_curve,
+    add,
+    add_s,
+    adds,
+    auc,
+    median,
+    rate,
+    rotation_error_deg,
+    translation_error,
+)
 
 BACKENDS = ("kdtree", "torch")
 
@@ -298,3 +308,71 @@ def test_accuracy_curve():
     assert bool((y.diff() >= 0).all())
     _, empty = accuracy_curve(torch.zeros(0), num=5)
     assert empty.isnan().all()
+
+
+# ---------------------------------------------------------------- rotation / translation errors
+def rotation_error_np(R_pred, R_gt):
+    """bop_toolkit-style reference, one pose at a time: the angle of R_pred^T R_gt, degrees."""
+    out = []
+    for Rp, Rg in zip(R_pred, R_gt, strict=True):
+        cos = (np.trace(Rp.T @ Rg) - 1.0) / 2.0
+        out.append(math.degrees(math.acos(min(1.0, max(-1.0, cos)))))
+    return np.array(out)
+
+
+def rot_axis_angle(axis, angle_deg):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    a = math.radians(angle_deg)
+    return np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * K @ K
+
+
+# Near 0 degrees arccos turns round-off e into sqrt(2 e) radians: ~1e-6 degrees in float64.
+@pytest.mark.parametrize("dtype, tol", [(torch.float64, 1e-5), (torch.float32, 5e-2)])
+def test_rotation_error_matches_numpy(dtype, tol):
+    g = torch.Generator().manual_seed(11)
+    R_gt = random_rotation(64, g, torch.float64)
+    R_pred = random_rotation(64, g, torch.float64)
+    R_pred[:8] = R_gt[:8]  # exact: round-off must not give NaN
+    got = rotation_error_deg(R_pred.to(dtype), R_gt.to(dtype))
+    assert got.dtype == dtype and got.shape == (64,)
+    ref = rotation_error_np(R_pred.numpy(), R_gt.numpy())
+    np.testing.assert_allclose(got.double().numpy(), ref, rtol=0, atol=tol)
+    assert torch.isfinite(got).all()
+
+
+@pytest.mark.parametrize("angle", [0.0, 1.0, 30.0, 90.0, 179.0, 180.0])
+def test_rotation_error_of_known_angles(angle):
+    R_gt = random_rotation(1, torch.Generator().manual_seed(12), torch.float64)[0].numpy()
+    delta = rot_axis_angle([0.3, -1.0, 0.5], angle)
+    got = rotation_error_deg(torch.from_numpy((R_gt @ delta)[None]), torch.from_numpy(R_gt[None]))
+    assert float(got) == pytest.approx(angle, abs=1e-5)  # arccos at +-1: sqrt round-off
+
+
+def test_median_of_uniform_random_rotation_errors_is_the_chance_level():
+    """The chance level quoted in the docstring: the angle of a uniform random rotation has the
+    CDF (a - sin a) / pi, whose median solves a - sin a = pi / 2: 132.35 degrees."""
+    g = torch.Generator().manual_seed(13)
+    err = rotation_error_deg(
+        random_rotation(20000, g, torch.float64), random_rotation(20000, g, torch.float64)
+    )
+    assert median(err) == pytest.approx(132.35, abs=1.0)
+
+
+def test_translation_error_and_median():
+    t_pred = torch.tensor([[0.0, 0.0, 1.0], [0.03, 0.04, 1.0], [math.nan, 0.0, 0.0]])
+    t_gt = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    err = translation_error(t_pred, t_gt)
+    assert err[:2].tolist() == pytest.approx([0.0, 0.05])
+    assert math.isnan(err[2])
+    assert median(err) == pytest.approx(0.05)  # NaN counts as a failure, above every value
+    assert median(torch.tensor([1.0, 3.0])) == 2.0
+    assert median(torch.tensor([1.0, math.inf])) == math.inf
+    assert math.isnan(median(torch.zeros(0)))
+    np.testing.assert_allclose(
+        median(torch.tensor([5.0, 1.0, 4.0, 2.0])), np.median([5.0, 1.0, 4.0, 2.0])
+    )
+    with pytest.raises(ValueError, match="t_pred and t_gt"):
+        translation_error(torch.zeros(2, 3), torch.zeros(3, 3))
+    with pytest.raises(ValueError, match="R_pred and R_gt"):
+        rotation_error_deg(torch.zeros(2, 3, 3), torch.zeros(2, 3))

@@ -10,7 +10,14 @@ import torch
 
 from dttd.geometry import random_rotation
 from dttd.metrics import PoseMetrics, flatten_metrics
-from dttd.metrics.functional import add, adds, auc, rate
+from dttd.metrics.functional import (
+    add,
+    adds,
+    auc,
+    rate,
+    rotation_error_deg,
+    translation_error,
+)
 
 BLOCK_KEYS = {
     "add_auc",
@@ -22,6 +29,8 @@ BLOCK_KEYS = {
     "adds_lt_2cm",
     "add_s_lt_1cm",
     "add_s_lt_2cm",
+    "rot_err_median",
+    "trans_err_median",
     "count",
 }
 
@@ -130,6 +139,11 @@ def test_invalid_and_non_finite_predictions_are_failures():
         assert (inst[name][4:] < 1e-12).all()
     result = metric.compute()
     assert result["all"]["count"] == 16
+    for name in ("rot_err", "trans_err"):
+        assert torch.isinf(inst[name][[1, 2, 3]]).all()
+        assert (inst[name][4:] < 1e-5).all()  # arccos near 1: ~1e-6 degrees of round-off
+    # 3 failures of 16 are above the median: it stays a perfect prediction's error
+    assert result["all"]["rot_err_median"] < 1e-5
     assert result["all"]["add_lt_1cm"] == pytest.approx(100 * 13 / 16)
     assert result["all"]["adds_auc"] == pytest.approx(100 * 13 / 16)
     assert math.isnan(result["all"]["depth_add"])  # none given
@@ -217,6 +231,33 @@ def test_per_instance_matches_functional():
     for name in ("add", "adds", "add_s"):
         torch.testing.assert_close(inst[name], expected[name], rtol=0, atol=1e-15)
     torch.testing.assert_close(inst["depth_add"], depth_add, equal_nan=True)
+    torch.testing.assert_close(
+        inst["rot_err"], rotation_error_deg(batch["R_pred"], batch["R_gt"]), rtol=0, atol=1e-12
+    )
+    torch.testing.assert_close(
+        inst["trans_err"], translation_error(batch["t_pred"], batch["t_gt"]), rtol=0, atol=1e-15
+    )
+
+
+def test_rotation_and_translation_error_medians():
+    """Pooled and per-object medians of the pose errors; the mean of objects averages them."""
+    model_points, batch, _ = make_eval(n=40, seed=6)
+    metric = new_metric(model_points)
+    metric.update(**batch)
+    result = metric.compute()
+    obj = batch["obj_id"]
+    rot = rotation_error_deg(batch["R_pred"], batch["R_gt"])
+    trans = translation_error(batch["t_pred"], batch["t_gt"])
+    assert result["all"]["rot_err_median"] == pytest.approx(float(rot.quantile(0.5)), abs=1e-9)
+    assert result["all"]["trans_err_median"] == pytest.approx(float(trans.quantile(0.5)), abs=1e-12)
+    medians = []
+    for k, label in ((0, "box"), (3, "bowl"), (5, "can")):
+        block = result["per_object"][label]
+        assert block["rot_err_median"] == pytest.approx(float(rot[obj == k].quantile(0.5)))
+        medians.append(block["trans_err_median"])
+    assert result["mean_of_objects"]["trans_err_median"] == pytest.approx(sum(medians) / 3)
+    # Half the predictions keep the ground-truth rotation, half are random (make_eval).
+    assert (rot[::2] < 1e-5).all() and (rot[1::2] > 1.0).all()
 
 
 def test_float32_inputs():

@@ -160,6 +160,8 @@ class TextProgress(pl.Callback):
                 "train/add_dist_epoch": "train ADD m",
                 "val/add_auc": "val ADD AUC",
                 "val/add_mean": "val mean ADD m",
+                "val/rot_err_median": "val median R err deg",
+                "val/trans_err_median": "val median t err m",
                 "train/nonfinite_skipped": "skipped batches",
             },
         )

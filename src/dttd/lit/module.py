@@ -54,6 +54,8 @@ METRIC_KEYS = (
     "adds_lt_2cm",
     "add_s_lt_1cm",
     "add_s_lt_2cm",
+    "rot_err_median",
+    "trans_err_median",
 )
 
 

@@ -36,6 +36,8 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("add_lt_2cm", "ADD <2cm"),
     ("adds_lt_1cm", "ADD-S <1cm"),
     ("adds_lt_2cm", "ADD-S <2cm"),
+    ("rot_err_median", "R err median (deg)"),
+    ("trans_err_median", "t err median (m)"),
     ("depth_add", "depth-ADD (m)"),
 )
 
@@ -65,8 +67,10 @@ def _fmt(value: Any, key: str) -> str:
         return "-"
     if key == "count":
         return str(int(value))
-    if key == "depth_add":
+    if key in ("depth_add", "trans_err_median"):
         return f"{float(value):.4f}"
+    if key == "rot_err_median":
+        return f"{float(value):.1f}"
     return f"{float(value):.2f}"
 
 
@@ -107,7 +111,8 @@ def comparison_markdown(
         if baseline is not None:
             b = baseline.get(key)
             diff = None if m is None or b is None else float(m) - float(b)
-            row += [_fmt(b, key), "-" if diff is None else f"{diff:+.2f}"]
+            digits = {"trans_err_median": 4, "rot_err_median": 1}.get(key, 2)
+            row += [_fmt(b, key), "-" if diff is None else f"{diff:+.{digits}f}"]
         body.append(row)
     body.append(["instances", _fmt(model.get("count"), "count")] + (["", ""] if baseline else []))
     return _markdown_table(headers, body)
@@ -166,7 +171,8 @@ def write_test_outputs(
     paths["per_instance"] = out / "per_instance.csv"
     with open(paths["per_instance"], "w", newline="", encoding="utf-8") as f:
         writer = csv.writer(f)
-        writer.writerow(["frame", "obj_id", "name", "add", "adds", "add_s", "depth_add"])
+        values = ("add", "adds", "add_s", "depth_add", "rot_err", "trans_err")
+        writer.writerow(["frame", "obj_id", "name", *values[:4], "rot_err_deg", "trans_err"])
         for i in range(n):
             cls = int(inst["obj_id"][i])
             writer.writerow(
@@ -174,7 +180,9 @@ def write_test_outputs(
                     frames[i] if frames is not None else "",
                     cls,
                     class_names.get(cls, str(cls)),
-                    *(f"{float(inst[k][i]):.6f}" for k in ("add", "adds", "add_s", "depth_add")),
+                    *(f"{float(inst[k][i]):.6f}" for k in values[:4]),
+                    f"{float(inst['rot_err'][i]):.4f}",  # degrees
+                    f"{float(inst['trans_err'][i]):.6f}",
                 ]
             )
 

@@ -36,7 +36,10 @@ __all__ = [
     "add_s",
     "adds",
     "auc",
+    "median",
     "rate",
+    "rotation_error_deg",
+    "translation_error",
 ]
 
 # Upper bound on the size of the largest temporary: point pairs held at once by the torch
@@ -254,6 +257,52 @@ def add_s(
             chunk_size=chunk_size,
         )
     return out
+
+
+def rotation_error_deg(R_pred: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
+    """Geodesic angle between predicted and ground-truth rotations (bop_toolkit's ``re``).
+
+    ``R_pred, R_gt (B, 3, 3)`` -> ``(B,)`` degrees in ``[0, 180]``; NaN where ``R_pred`` is not
+    finite. Symmetries are ignored: for a symmetric object this is the error to the one annotated
+    rotation. For uniformly random rotations the median is 132.35 degrees (the angle's CDF is
+    ``(a - sin a) / pi``), so a median near that value means the rotation carries no
+    information: a model that outputs one rotation per class lands there.
+    """
+    if R_pred.shape != R_gt.shape or R_pred.shape[-2:] != (3, 3):
+        raise ValueError(
+            f"expected R_pred and R_gt (B,3,3), got {tuple(R_pred.shape)} and {tuple(R_gt.shape)}"
+        )
+    trace = (R_pred.transpose(-1, -2) @ R_gt).diagonal(dim1=-2, dim2=-1).sum(-1)
+    # Clamped: round-off pushes the cosine of (near-)identical rotations a little past 1.
+    return torch.rad2deg(torch.arccos(((trace - 1.0) / 2.0).clamp(-1.0, 1.0)))
+
+
+def translation_error(t_pred: torch.Tensor, t_gt: torch.Tensor) -> torch.Tensor:
+    """Euclidean distance between translations (bop_toolkit's ``te``).
+
+    ``t_pred, t_gt (B, 3)`` metres -> ``(B,)`` metres.
+    """
+    if t_pred.shape != t_gt.shape or t_pred.shape[-1] != 3:
+        raise ValueError(
+            f"expected t_pred and t_gt (B,3), got {tuple(t_pred.shape)} and {tuple(t_gt.shape)}"
+        )
+    return (t_pred - t_gt).norm(dim=-1)
+
+
+def median(values) -> float:
+    """Median of ``(n,)`` values (any shape, flattened), with failures (inf, NaN) counted as
+    worse than every finite value, so they stay in the count as in :func:`auc`.
+
+    Even counts average the two middle values; NaN for an empty input, inf when the middle
+    instances failed.
+    """
+    v = _as_distances(values)
+    n = v.numel()
+    if n == 0:
+        return float("nan")
+    v = torch.sort(torch.where(v.isfinite(), v, torch.full_like(v, math.inf))).values
+    lo, hi = float(v[(n - 1) // 2]), float(v[n // 2])
+    return lo if lo == hi else (lo + hi) / 2.0
 
 
 def _as_distances(distances) -> torch.Tensor:

@@ -16,12 +16,24 @@ import torch
 from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
-from dttd.metrics.functional import DEFAULT_CHUNK_SIZE, add, adds, auc, rate
+from dttd.metrics.functional import (
+    DEFAULT_CHUNK_SIZE,
+    add,
+    adds,
+    auc,
+    median,
+    rate,
+    rotation_error_deg,
+    translation_error,
+)
 
-__all__ = ["DISTANCES", "PoseMetrics", "flatten_metrics"]
+__all__ = ["DISTANCES", "POSE_ERRORS", "PoseMetrics", "flatten_metrics"]
 
 # The three per-instance distances, in the order of the result keys.
 DISTANCES = ("add", "adds", "add_s")
+# Per-instance pose errors: rotation (degrees, geodesic) and translation (metres). Their medians
+# separate the two error sources that ADD mixes.
+POSE_ERRORS = ("rot_err", "trans_err")
 
 
 def _threshold_key(threshold_m: float) -> str:
@@ -94,7 +106,7 @@ class PoseMetrics(Metric):
         self.max_threshold = float(max_threshold)
         self.adds_backend = adds_backend
         self.chunk_size = chunk_size
-        for name in ("obj_id", *DISTANCES, "depth_add"):
+        for name in ("obj_id", *DISTANCES, *POSE_ERRORS, "depth_add"):
             self.add_state(name, default=[], dist_reduce_fx="cat")
         # Every state is float64 (obj_id too: exact for class indices), so that the empty tensor
         # torchmetrics substitutes for a rank without instances has the states' dtype.
@@ -173,15 +185,22 @@ class PoseMetrics(Metric):
             distances["add"][idx] = d_add
             distances["adds"][idx] = d_adds
             distances["add_s"][idx] = d_adds if k in self.symmetric_classes else d_add
+        for name, fn, pred, gt in (
+            ("rot_err", rotation_error_deg, R_pred, R_gt),
+            ("trans_err", translation_error, t_pred, t_gt),
+        ):
+            err = torch.full((B,), math.inf, dtype=torch.float64, device=device)
+            err[ok] = fn(pred[ok], gt[ok])
+            distances[name] = err
         self.obj_id.append(obj_id.to(torch.float64))
-        for name in DISTANCES:
+        for name in (*DISTANCES, *POSE_ERRORS):
             getattr(self, name).append(distances[name])
         self.depth_add.append(depth_add)
 
     def _states(self) -> dict[str, torch.Tensor]:
         """The accumulated per-instance tensors, concatenated (as seen after a sync)."""
         out = {}
-        for name in ("obj_id", *DISTANCES, "depth_add"):
+        for name in ("obj_id", *DISTANCES, *POSE_ERRORS, "depth_add"):
             value = getattr(self, name)
             if isinstance(value, list) and not value:
                 value = torch.zeros(0, dtype=torch.float64, device=self.device)
@@ -197,6 +216,8 @@ class PoseMetrics(Metric):
         for name in DISTANCES:
             for thr in self.thresholds:
                 block[f"{name}_lt_{_threshold_key(thr)}"] = rate(states[name], thr, self.strict)
+        for name in POSE_ERRORS:
+            block[f"{name}_median"] = median(states[name])
         block["count"] = int(states["obj_id"].numel())
         if with_depth:
             block["depth_add"] = _mean_sorted(states["depth_add"])
@@ -208,7 +229,8 @@ class PoseMetrics(Metric):
         Returns:
             ``{"all": block, "mean_of_objects": block, "per_object": {name: block}}``. A block has
             ``add_auc, adds_auc, add_s_auc`` (0-100), ``{add,adds,add_s}_lt_{1cm,2cm}`` (percent),
-            ``count`` and ``depth_add`` (mean of the finite per-instance values, metres, NaN if
+            ``rot_err_median`` (degrees) and ``trans_err_median`` (metres), failures counted as
+            infinite errors, ``count`` and ``depth_add`` (mean of the finite per-instance values, metres, NaN if
             none). ``all`` pools every instance (one AUC over all of them); ``per_object`` has the
             classes with at least one instance, in class order; ``mean_of_objects`` is the
             unweighted mean over those objects of their AUCs, rates and depth-ADD (objects without
@@ -241,8 +263,8 @@ class PoseMetrics(Metric):
         """Per-instance values of every rank (synced under DDP), for scatter plots and CSVs.
 
         Returns:
-            ``obj_id`` (n,) int64 and ``add, adds, add_s, depth_add`` (n,) float64 metres (inf for
-            failures, NaN depth-ADD where unknown), in update order, rank by rank.
+            ``obj_id`` (n,) int64, ``add, adds, add_s, trans_err, depth_add`` (n,) float64 metres
+            and ``rot_err`` (n,) degrees (inf for failures, NaN depth-ADD where unknown), in update order, rank by rank.
         """
         with self.sync_context(should_sync=self._to_sync, should_unsync=True):
             return {name: value.clone() for name, value in self._states().items()}
