@@ -41,6 +41,20 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("depth_add", "depth-ADD (m)"),
 )
 
+#: Decimals of the keys not shown with 2 (metres need 4; degrees 1). Counts are integers.
+_DIGITS = {"depth_add": 4, "trans_err_median": 4, "rot_err_median": 1}
+
+#: ``per_instance.csv`` after frame, obj_id and name: (PoseMetrics.per_instance key, header,
+#: decimals). Degrees get 4 decimals: beyond that they only show float32 round-off.
+PER_INSTANCE_COLUMNS: tuple[tuple[str, str, int], ...] = (
+    ("add", "add", 6),
+    ("adds", "adds", 6),
+    ("add_s", "add_s", 6),
+    ("depth_add", "depth_add", 6),
+    ("rot_err", "rot_err_deg", 4),
+    ("trans_err", "trans_err", 6),
+)
+
 #: The figures of the model-vs-baseline comparison: the table's metric columns.
 SUMMARY_KEYS: tuple[tuple[str, str], ...] = tuple(
     column for column in COLUMNS if column[0] not in ("count", "depth_add")
@@ -67,11 +81,7 @@ def _fmt(value: Any, key: str) -> str:
         return "-"
     if key == "count":
         return str(int(value))
-    if key in ("depth_add", "trans_err_median"):
-        return f"{float(value):.4f}"
-    if key == "rot_err_median":
-        return f"{float(value):.1f}"
-    return f"{float(value):.2f}"
+    return f"{float(value):.{_DIGITS.get(key, 2)}f}"
 
 
 def per_object_rows(results: Mapping[str, Any]) -> list[dict[str, Any]]:
@@ -111,8 +121,7 @@ def comparison_markdown(
         if baseline is not None:
             b = baseline.get(key)
             diff = None if m is None or b is None else float(m) - float(b)
-            digits = {"trans_err_median": 4, "rot_err_median": 1}.get(key, 2)
-            row += [_fmt(b, key), "-" if diff is None else f"{diff:+.{digits}f}"]
+            row += [_fmt(b, key), "-" if diff is None else f"{diff:+.{_DIGITS.get(key, 2)}f}"]
         body.append(row)
     body.append(["instances", _fmt(model.get("count"), "count")] + (["", ""] if baseline else []))
     return _markdown_table(headers, body)
@@ -171,8 +180,7 @@ def write_test_outputs(
     paths["per_instance"] = out / "per_instance.csv"
     with open(paths["per_instance"], "w", newline="", encoding="utf-8") as f:
         writer = csv.writer(f)
-        values = ("add", "adds", "add_s", "depth_add", "rot_err", "trans_err")
-        writer.writerow(["frame", "obj_id", "name", *values[:4], "rot_err_deg", "trans_err"])
+        writer.writerow(["frame", "obj_id", "name", *(h for _, h, _ in PER_INSTANCE_COLUMNS)])
         for i in range(n):
             cls = int(inst["obj_id"][i])
             writer.writerow(
@@ -180,9 +188,7 @@ def write_test_outputs(
                     frames[i] if frames is not None else "",
                     cls,
                     class_names.get(cls, str(cls)),
-                    *(f"{float(inst[k][i]):.6f}" for k in values[:4]),
-                    f"{float(inst['rot_err'][i]):.4f}",  # degrees
-                    f"{float(inst['trans_err'][i]):.6f}",
+                    *(f"{float(inst[k][i]):.{d}f}" for k, _, d in PER_INSTANCE_COLUMNS),
                 ]
             )
 

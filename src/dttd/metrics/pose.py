@@ -230,8 +230,8 @@ class PoseMetrics(Metric):
             ``{"all": block, "mean_of_objects": block, "per_object": {name: block}}``. A block has
             ``add_auc, adds_auc, add_s_auc`` (0-100), ``{add,adds,add_s}_lt_{1cm,2cm}`` (percent),
             ``rot_err_median`` (degrees) and ``trans_err_median`` (metres), failures counted as
-            infinite errors, ``count`` and ``depth_add`` (mean of the finite per-instance values, metres, NaN if
-            none). ``all`` pools every instance (one AUC over all of them); ``per_object`` has the
+            infinite errors, ``count`` and ``depth_add`` (mean of the finite per-instance values,
+            metres, NaN if none). ``all`` pools every instance (one AUC over all of them); ``per_object`` has the
             classes with at least one instance, in class order; ``mean_of_objects`` is the
             unweighted mean over those objects of their AUCs, rates and depth-ADD (objects without
             a finite depth-ADD left out of that mean), with ``count`` = instances and
@@ -264,7 +264,8 @@ class PoseMetrics(Metric):
 
         Returns:
             ``obj_id`` (n,) int64, ``add, adds, add_s, trans_err, depth_add`` (n,) float64 metres
-            and ``rot_err`` (n,) degrees (inf for failures, NaN depth-ADD where unknown), in update order, rank by rank.
+            and ``rot_err`` (n,) degrees (inf for failures, NaN depth-ADD where unknown), in update
+            order, rank by rank.
         """
         with self.sync_context(should_sync=self._to_sync, should_unsync=True):
             return {name: value.clone() for name, value in self._states().items()}

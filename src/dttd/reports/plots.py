@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from dttd.reports.published import PUBLISHED_DEPTH_ADD
+from dttd.reports.tables import BASELINE_LABEL
 
 __all__ = [
     "accuracy_curves",
@@ -164,8 +165,8 @@ def robustness_plot(
             continue
         x, y = [p[0] for p in pts], [p[1] for p in pts]
         err = [p[2] or 0.0 for p in pts]
-        # The trivial baseline (reports.tables.BASELINE_LABEL) as a reference line, not a method.
-        style = dict(color="0.45", linestyle="--") if label.startswith("baseline") else {}
+        # The trivial baseline as a reference line, not a method.
+        style = dict(color="0.45", linestyle="--") if label == BASELINE_LABEL else {}
         ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=label, **style)
     _reference_lines(ax)
     ax.set(

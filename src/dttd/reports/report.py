@@ -97,11 +97,14 @@ def _robustness_figures(report: Report, table: Table) -> None:
     labels = list(dict.fromkeys(row.label for row in table.rows))
 
     def shadow():
-        series = {}
-        for label in dict.fromkeys(row.label for row in table.method_rows):
-            results = [r for row in table.method_rows if row.label == label for r in row.results]
-            if any(r.done for r in results):
-                series[label] = pooled_instances(_per_instance_paths(results))
+        by_label: dict[str, list] = {}
+        for row in table.method_rows:
+            by_label.setdefault(row.label, []).extend(row.results)
+        series = {
+            label: pooled_instances(_per_instance_paths(results))
+            for label, results in by_label.items()
+            if any(r.done for r in results)
+        }
         if not series:
             raise ValueError("no finished job")
         return shadow_plot(series, title=f"{table.title} (all strengths and seeds pooled)")

@@ -15,7 +15,7 @@ import io
 import json
 import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -184,7 +184,7 @@ class Table:
 BASELINE_LABEL = "baseline: centroid + identity R"
 
 
-def _baseline_rows(rows: Sequence[TableRow] | Any) -> dict[tuple, TableRow]:
+def _baseline_rows(rows: Iterable[TableRow]) -> dict[tuple, TableRow]:
     """One baseline row per swept-parameter group, from the jobs that scored it.
 
     Every job scores the centroid + identity baseline on its own test split (``metrics.json``'s
@@ -192,7 +192,7 @@ def _baseline_rows(rows: Sequence[TableRow] | Any) -> dict[tuple, TableRow]:
     at the table's scale.
     """
     out: dict[tuple, TableRow] = {}
-    for row in list(rows):
+    for row in rows:
         for result in row.finished:
             if not (result.metrics.get("baseline") or {}).get("all"):
                 continue
