@@ -7,7 +7,7 @@ defaults:
   - _self_
   - paths: default
   - hydra: default
-  - data: synthetic
+  - data: synthetic_tabletop
   - model: m8p4
   - trainer: cpu
   - logger: none

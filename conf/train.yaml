@@ -6,7 +6,7 @@ defaults:
   - _self_                  # this file's values are the base; the groups below override them
   - paths: default
   - hydra: default
-  - data: synthetic
+  - data: synthetic_tabletop  # synthetic tabletop scenes | synthetic (broader mix) | dttd_mobile | ycb_video
   - model: m8p4
   - cdl: cad
   - trainer: cpu

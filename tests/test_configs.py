@@ -124,6 +124,28 @@ def test_paper_preset_uses_paper_widths():
     assert cfg.data.source == "synthetic" and cfg.trainer.devices == 8
 
 
+def test_data_group_defaults_to_tabletop_scenes_and_sweeps_keep_the_broader_mix():
+    from dttd.data.synthetic import SyntheticConfig
+
+    tabletop = {"table_probability": 1.0, "resting_pose": "upright", "texture_style": "distinct"}
+    for name in ("train", "eval"):
+        extra = ["ckpt_path=/x.ckpt"] if name == "eval" else []
+        cfg = _compose(extra, name=name)
+        assert cfg.data.source == "synthetic"
+        assert {k: cfg.data.synthetic[k] for k in tabletop} == tabletop
+        SyntheticConfig.from_dict(OmegaConf.to_container(cfg.data.synthetic))  # valid fields
+    # data=synthetic (and the sweep preset, whose finished jobs were measured on it) leave the
+    # generator's defaults: the 60/40 table/floating mix, any face down, repeating prints.
+    mix = _compose(["data=synthetic"]).data.synthetic
+    sweep = _compose(["experiment=ablation_cpu"]).data.synthetic
+    for synthetic in (mix, sweep):
+        assert not set(tabletop) & set(synthetic)
+    assert sweep.num_train_frames == 400
+    # The command line still picks the data over the sweep preset's choice.
+    chosen = _compose(["experiment=ablation_cpu", "data=synthetic_tabletop"]).data.synthetic
+    assert {k: chosen[k] for k in tabletop} == tabletop and chosen.num_train_frames == 400
+
+
 def test_tiny_and_debug_presets_compose():
     cfg = _compose(["experiment=tiny", "debug=fast", "model=m2p1", "+gff=true"])
     validate_config(cfg, TrainConfig)

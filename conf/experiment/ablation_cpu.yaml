@@ -7,8 +7,11 @@
 # trends at smoke scale, not the paper's numbers.
 # fp32, like the CPU preset: on CPUs without bf16 units (AVX512-BF16/AMX) autocast to bf16 made a
 # training step of this model 3-5x slower (measured on the development machine).
+# The sweeps were measured on `data=synthetic` (the broader scene mix), not the main job's
+# tabletop scenes: this keeps their job keys, so `make ablation` reuses the finished jobs.
 defaults:
   - cpu
+  - override /data: synthetic
   - _self_
 
 preset: ablation_cpu

@@ -33,7 +33,7 @@ model:
 
 # Measured on the 2-core development machine (fp32; bf16 autocast was 5x slower there, as on
 # most CPUs without native bf16): m2p1 trains at ~2.4 steps/s of 32 instances (~76 samples/s,
-# data loading included), so the main job sees ~8 epochs of the default synthetic data (6.9k
+# data loading included), so the main job sees ~8 epochs of the default synthetic data (7.0k
 # instances) in ~12 minutes.
 data:
   num_points: 128

@@ -24,6 +24,7 @@ from dttd.data.synthetic import (
     sample_cad_points,
 )
 from dttd.data.synthetic.__main__ import main as cli_main
+from dttd.data.synthetic.render import camera_intrinsics, sample_scene
 from dttd.geometry import backproject_np
 
 RELEASE_OBJECTS = {
@@ -116,9 +117,89 @@ def test_config_hash_is_stable_and_changes_with_every_field():
         SyntheticConfig(objects_per_frame=(2, 6)),
         SyntheticConfig(lidar=LidarNoiseConfig(strength=0.5)),
         SyntheticConfig(lidar=LidarNoiseConfig(hole_prob=0.0)),
+        SyntheticConfig(table_probability=1.0),
+        SyntheticConfig(resting_pose="upright"),
+        SyntheticConfig(texture_style="distinct"),
     ]
     hashes = {config_hash(c) for c in changed} | {config_hash(cfg)}
     assert len(hashes) == len(changed) + 1
+
+
+def _colour_kept_under(obj_id: int, style: str, R: np.ndarray) -> float:
+    """Fraction of faces whose colour is (nearly) that of the face found at their centre after
+    rotating the object by ``R``: 1.0 when the print looks the same in both orientations."""
+    from scipy.spatial import cKDTree
+
+    mesh = build_object_mesh(obj_id, style)
+    centres, colours = mesh.triangles_center, mesh.visual.face_colors[:, :3].astype(int)
+    _, nearest = cKDTree(centres).query(centres @ R.T)
+    return float(np.mean(np.abs(colours - colours[nearest]).sum(axis=1) < 40))
+
+
+@pytest.mark.parametrize(
+    ("obj_id", "turn_deg"),
+    [(1, 180), (4, 180), (17, 180), (2, 120), (3, 120), (8, 180), (13, 180)],
+)
+def test_distinct_prints_break_the_repeating_prints_symmetry(obj_id, turn_deg):
+    a = np.deg2rad(turn_deg)
+    Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    repeating = _colour_kept_under(obj_id, "repeating", Rz)
+    distinct = _colour_kept_under(obj_id, "distinct", Rz)
+    # Boxes turned 180 deg, cans 120 deg, bottles 180 deg look alike with repeating prints.
+    assert repeating > 0.84
+    assert distinct < repeating - 0.02
+    # Only the colours differ: the geometry (and so the CAD points) is the same.
+    np.testing.assert_array_equal(build_object_mesh(obj_id, "distinct").vertices,
+                                  build_object_mesh(obj_id).vertices)  # fmt: skip
+
+
+def test_texture_style_is_checked_and_written_into_the_meshes(tmp_path):
+    with pytest.raises(ValueError, match=r"texture_style must be one of.*'plain'"):
+        SyntheticConfig(texture_style="plain")
+    with pytest.raises(ValueError, match="texture_style"):
+        build_object_mesh(1, "plain")
+    root = generate_dataset(tmp_path, tiny_config(num_train_frames=1, num_val_frames=0,
+                            num_test_frames=0, texture_style="distinct", object_ids=(1, 2)),
+                            workers=1, progress=False)  # fmt: skip
+    written = trimesh.load(root / "objects" / OBJECTS[1].name / "textured.ply", process=False)
+    expected = build_object_mesh(1, "distinct").visual.face_colors
+    assert np.array_equal(written.visual.face_colors, expected)
+    assert not np.array_equal(written.visual.face_colors, build_object_mesh(1).visual.face_colors)
+
+
+def test_resting_pose_and_table_probability_are_checked():
+    with pytest.raises(ValueError, match=r"resting_pose must be one of.*'sideways'"):
+        SyntheticConfig(resting_pose="sideways")
+    with pytest.raises(ValueError, match=r"table_probability must be in \[0, 1\], got 1.5"):
+        SyntheticConfig(table_probability=1.5)
+    with pytest.raises(ValueError, match="resting_pose"):
+        sample_scene(np.random.default_rng(0), camera_intrinsics(160, 120), (160, 120), [1],
+                     (1, 1), resting_pose="Upright")  # fmt: skip
+
+
+def _object_up_along_table_normal(resting_pose: str, seeds=range(6)) -> dict[str, list[float]]:
+    """|cos| between each object's z axis and the table normal, per family, in table scenes."""
+    out: dict[str, list[float]] = {}
+    K = camera_intrinsics(160, 120)
+    for seed in seeds:
+        scene = sample_scene(np.random.default_rng(seed), K, (160, 120), sorted(OBJECTS), (3, 6),
+                             table_probability=1.0, resting_pose=resting_pose)  # fmt: skip
+        table = scene.backgrounds[0]
+        normal = np.cross(table.u, table.v)
+        for obj_id, T in scene.poses.items():
+            out.setdefault(OBJECTS[obj_id].family, []).append(abs(float(T[:3, 2] @ normal)))
+    return out
+
+
+def test_upright_objects_stand_on_their_base_and_markers_lie_down():
+    upright = _object_up_along_table_normal("upright")
+    for family, cosines in upright.items():
+        expected = 0.0 if family == "marker" else 1.0
+        np.testing.assert_allclose(cosines, expected, atol=1e-9, err_msg=family)
+    # The default lets boxes, cans and bottles rest on any face: some lie on their side.
+    any_face = _object_up_along_table_normal("any_face")
+    lying = [c for f in ("box", "can", "bottle") for c in any_face[f] if c < 0.5]
+    assert len(lying) >= 5
 
 
 # ---------------------------------------------------------------- layout

@@ -192,6 +192,15 @@ def test_calibration_spans_ycb_to_dttd_mobile():
     assert table[2.0]["all"] > table[1.0]["all"]
 
 
+def test_tabletop_scenes_carry_less_depth_error_than_the_mix():
+    # On a table the background behind an object's edges is the table itself, centimetres away.
+    kw = dict(num_frames=6, size=(320, 240))
+    mix = calibration_table([1.0], **kw)[1.0]
+    tabletop = calibration_table([1.0], table_probability=1.0, resting_pose="upright", **kw)[1.0]
+    assert tabletop["all"] < 0.5 * mix["all"]
+    assert tabletop["marker"] < 0.2 * mix["marker"]
+
+
 def test_depth_add_agrees_with_the_loaders(box_and_marker):
     instances = pytest.importorskip("dttd.data.instances")
     r = box_and_marker

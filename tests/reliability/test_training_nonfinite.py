@@ -17,15 +17,22 @@ from .train_support import compose_train, tiny_data, weights
 class NaNAt(pl.Callback):
     """Puts a NaN into the first sample's points before the given optimiser steps."""
 
-    def __init__(self, steps, value=float("nan")):
+    def __init__(self, steps=(), value=float("nan"), epoch_batch=None):
         self.steps = set(steps)
+        self.epoch_batch = epoch_batch  # or (epoch, batch index): independent of the epoch length
         self.value = value
         self.frames = []
+        self.where = []  # (global step, epoch, batch index) of each injection
 
     def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
-        if trainer.global_step in self.steps:
+        if (
+            trainer.global_step in self.steps
+            or (trainer.current_epoch, batch_idx) == self.epoch_batch
+        ):
             batch["points"][0, 0, 0] = self.value
             self.frames.append((str(batch["frame"][0]), int(batch["obj_id"][0])))
+            self.where.append((trainer.global_step, trainer.current_epoch, batch_idx))
+            self.epoch_length = int(trainer.num_training_batches)
 
 
 @pytest.fixture
@@ -39,13 +46,17 @@ def _finite(state: dict) -> bool:
 
 
 def test_nan_loss_stops_naming_step_epoch_batch_and_sample(fault_case, cfg, tmp_path):
-    inject = NaNAt([4])  # epoch 1 (3 batches an epoch), batch 1
+    inject = NaNAt(epoch_batch=(1, 1))  # the second epoch: a checkpoint exists from before it
+    with pytest.raises(NonFiniteLossError) as err:
+        train(cfg("trainer.max_epochs=2"), extra_callbacks=[inject])
+    [(step, _, _)] = inject.where
+    assert step > 1  # a step count distinct from the epoch and batch numbers
     with fault_case.expect_error(
         "NaN loss, action=stop: error names step, epoch, batch, sample",
         NonFiniteLossError,
-        mentions=["global step 4", "epoch 1", "batch 1", "loss=nan", "add=nan", "(points)"],
+        mentions=[f"global step {step}", "epoch 1", "batch 1", "loss=nan", "add=nan", "(points)"],
     ):
-        train(cfg("trainer.max_epochs=2"), extra_callbacks=[inject])
+        raise err.value
     last = tmp_path / "run" / "checkpoints" / "last.ckpt"
     checkpoint = torch.load(last, weights_only=True)
     assert checkpoint["epoch"] == 0 and _finite(checkpoint["state_dict"])
@@ -102,12 +113,20 @@ def test_skip_stops_after_too_many_consecutive(fault_case, cfg):
 
 def test_skip_stops_when_too_much_of_an_epoch_is_skipped(fault_case, cfg):
     overrides = ("nonfinite_loss.action=skip", "nonfinite_loss.max_fraction=0.4")
+    inject = NaNAt([0, 2])
+    with pytest.raises(NonFiniteLossError) as err:
+        train(cfg(*overrides), extra_callbacks=[inject])
+    assert 2 / inject.epoch_length > 0.4  # the tiny epoch has 3-4 batches
     with fault_case.expect_error(
-        "NaN loss in 2 of 3 batches, action=skip: stops at max_fraction",
+        "NaN loss in 2 of an epoch's 3-4 batches, action=skip: stops at max_fraction",
         NonFiniteLossError,
-        mentions=["2 of this epoch's 3 batches", "max_fraction=0.4", "epoch 0"],
+        mentions=[
+            f"2 of this epoch's {inject.epoch_length} batches",
+            "max_fraction=0.4",
+            "epoch 0",
+        ],
     ):
-        train(cfg(*overrides), extra_callbacks=[NaNAt([0, 2])])
+        raise err.value
 
 
 @pytest.mark.parametrize(

@@ -14,7 +14,7 @@ import numpy as np
 
 from .lidar_noise import LidarNoiseConfig, apply_lidar_noise, depth_add
 from .objects import OBJECTS
-from .render import camera_intrinsics, render_scene, sample_scene
+from .render import RESTING_POSES, camera_intrinsics, render_scene, sample_scene
 
 __all__ = ["FAMILIES", "calibration_table", "format_calibration_table"]
 
@@ -28,17 +28,20 @@ def calibration_table(
     size: tuple[int, int] = (640, 480),
     seed: int = 0,
     noise: LidarNoiseConfig | None = None,
+    table_probability: float = 0.6,
+    resting_pose: str = "any_face",
 ) -> dict[float, dict[str, float]]:
     """strength -> {family: mean depth-ADD (m), "all": mean over instances, "non_marker": ...}.
 
-    Per instance depth-ADD as in DESIGN.md; families as in ``objects.OBJECTS``.
+    Per instance depth-ADD as in DESIGN.md; families as in ``objects.OBJECTS``. The scenes are
+    ``sample_scene``'s with ``table_probability`` and ``resting_pose`` (SyntheticConfig's fields).
     """
     noise = noise or LidarNoiseConfig()
     K = camera_intrinsics(*size)
     frames = []
     for i in range(num_frames):
         rng = np.random.default_rng([seed, i])
-        scene = sample_scene(rng, K, size, sorted(OBJECTS), (3, 6))
+        scene = sample_scene(rng, K, size, sorted(OBJECTS), (3, 6), table_probability, resting_pose)
         frames.append(render_scene(scene, K, size, rng))
     table = {}
     for s in strengths:
@@ -82,9 +85,24 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--table-probability",
+        type=float,
+        default=0.6,
+        help="share of tabletop scenes (data=synthetic_tabletop: 1.0)",
+    )
+    p.add_argument(
+        "--resting-pose",
+        choices=RESTING_POSES,
+        default="any_face",
+        help="how objects rest on tables (data=synthetic_tabletop: upright)",
+    )
     a = p.parse_args(argv)
+    if not 0.0 <= a.table_probability <= 1.0:
+        p.error(f"--table-probability must be in [0, 1], got {a.table_probability}")
     table = calibration_table(a.strengths, num_frames=a.frames, size=(a.width, a.height),
-                              seed=a.seed)  # fmt: skip
+                              seed=a.seed, table_probability=a.table_probability,
+                              resting_pose=a.resting_pose)  # fmt: skip
     print(format_calibration_table(table))
 
 

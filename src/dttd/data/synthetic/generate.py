@@ -36,8 +36,14 @@ from dttd.data.dttd_mobile import (
 )
 
 from .lidar_noise import LidarNoiseConfig, apply_lidar_noise
-from .objects import OBJECTS, build_object_mesh, sample_cad_points
-from .render import IPHONE_FOCAL_RATIO, camera_intrinsics, render_scene, sample_scene
+from .objects import OBJECTS, TEXTURE_STYLES, build_object_mesh, sample_cad_points
+from .render import (
+    IPHONE_FOCAL_RATIO,
+    RESTING_POSES,
+    camera_intrinsics,
+    render_scene,
+    sample_scene,
+)
 
 __all__ = [
     "GENERATOR_VERSION",
@@ -69,6 +75,8 @@ class SyntheticConfig:
     seed: int = 0
     num_cad_points: int = 2600  # points.xyz size (the releases have ~2,600 per object)
     table_probability: float = 0.6  # otherwise objects float in front of the room's walls
+    resting_pose: str = "any_face"  # on tables: "any_face" down or "upright" (RESTING_POSES)
+    texture_style: str = "repeating"  # object prints: "repeating" or "distinct" (TEXTURE_STYLES)
     focal_ratio: float = IPHONE_FOCAL_RATIO  # fx = fy = focal_ratio * width
     image_noise_std: float = 3.0  # RGB sensor noise, 0..255 scale
     blur_probability: float = 0.3
@@ -90,6 +98,14 @@ class SyntheticConfig:
         unknown = sorted(set(self.object_ids) - set(OBJECTS))
         if unknown or not self.object_ids:
             raise ValueError(f"object_ids: unknown ids {unknown}; known {sorted(OBJECTS)}")
+        if self.texture_style not in TEXTURE_STYLES:
+            raise ValueError(f"texture_style must be one of {list(TEXTURE_STYLES)}, got "
+                             f"{self.texture_style!r}")  # fmt: skip
+        if self.resting_pose not in RESTING_POSES:
+            raise ValueError(f"resting_pose must be one of {list(RESTING_POSES)}, got "
+                             f"{self.resting_pose!r}")  # fmt: skip
+        if not 0.0 <= self.table_probability <= 1.0:
+            raise ValueError(f"table_probability must be in [0, 1], got {self.table_probability}")
         if min(self.width, self.height) < 8:
             raise ValueError(f"image size {self.width}x{self.height} is too small")
         if min(self.num_train_frames, self.num_val_frames, self.num_test_frames) < 0:
@@ -139,8 +155,9 @@ def generate_frame(root: str | os.PathLike, cfg: SyntheticConfig, split: str, in
     size = (cfg.width, cfg.height)
     K = camera_intrinsics(cfg.width, cfg.height, cfg.focal_ratio)
     scene = sample_scene(rng, K, size, list(cfg.object_ids), cfg.objects_per_frame,
-                         cfg.table_probability)  # fmt: skip
-    r = render_scene(scene, K, size, rng, cfg.image_noise_std, cfg.blur_probability)
+                         cfg.table_probability, cfg.resting_pose)  # fmt: skip
+    r = render_scene(scene, K, size, rng, cfg.image_noise_std, cfg.blur_probability,
+                     cfg.texture_style)  # fmt: skip
     noisy = apply_lidar_noise(r.depth, cfg.lidar, rng, albedo=r.albedo,
                               cos_incidence=r.cos_incidence)  # fmt: skip
     min_pixels = cfg.min_visible_fraction * cfg.width * cfg.height
@@ -162,7 +179,7 @@ def _write_objects(root: Path, cfg: SyntheticConfig) -> None:
         write_object_points(root, name, sample_cad_points(obj_id, cfg.num_cad_points))
         mesh_path = root / "objects" / name / "textured.ply"
         tmp = mesh_path.with_name("textured.tmp.ply")
-        build_object_mesh(obj_id).export(tmp)
+        build_object_mesh(obj_id, cfg.texture_style).export(tmp)
         os.replace(tmp, mesh_path)
     write_objectids(root, {i: OBJECTS[i].name for i in cfg.object_ids})
 

@@ -17,6 +17,7 @@ import trimesh
 
 __all__ = [
     "OBJECTS",
+    "TEXTURE_STYLES",
     "ObjectSpec",
     "build_object_mesh",
     "object_family",
@@ -24,6 +25,11 @@ __all__ = [
 ]
 
 MAX_EDGE_M = 0.01  # subdivide faces to this edge length so face colours can draw patterns
+#: ``"repeating"``: prints that repeat around an object (both large faces of a box alike, a can's
+#: marks three times around it), so several orientations look the same. ``"distinct"``: every
+#: side printed differently (one logo per can and bottle; front, back, sides, top and bottom of a
+#: box all differ), as on real packaging, so the colour image determines the orientation.
+TEXTURE_STYLES = ("repeating", "distinct")
 
 
 @dataclass(frozen=True)
@@ -142,8 +148,12 @@ def _shape_mesh(spec: ObjectSpec) -> trimesh.Trimesh:
     raise ValueError(f"object {spec.name}: unknown shape {spec.shape!r}")
 
 
-def _face_colors(spec: ObjectSpec, mesh: trimesh.Trimesh, rng: np.random.Generator) -> np.ndarray:
-    """``(F, 4)`` uint8 face colours: a procedural label/print pattern per shape family."""
+def _face_colors(
+    spec: ObjectSpec, mesh: trimesh.Trimesh, rng: np.random.Generator, style: str = "repeating"
+) -> np.ndarray:
+    """``(F, 4)`` uint8 face colours: a procedural label/print pattern per shape family, in one
+    of the :data:`TEXTURE_STYLES`."""
+    distinct = style == "distinct"
     base, accent, detail = (np.array(c, dtype=float) for c in spec.colors)
     c = mesh.triangles_center
     lo, hi = mesh.bounds
@@ -159,13 +169,26 @@ def _face_colors(spec: ObjectSpec, mesh: trimesh.Trimesh, rng: np.random.Generat
         text_cells = rng.random((10, 15)) < 0.35
         text = text_cells[cells[:, 0], cells[:, 1]] & (rel[:, 2] < 0.22)
         col[text] = 0.35 * col[text] + 0.65 * detail
+        if distinct:  # logo on the front (-y) only; back, sides, top and bottom all differ
+            n = mesh.face_normals
+            back = n[:, 1] > 0.9
+            col[back & logo] = base
+            col[back & (rel[:, 0] < 0.4) & (rel[:, 2] > 0.3) & (rel[:, 2] < 0.55)] = accent
+            col[(n[:, 0] > 0.9) & (np.abs(rel[:, 1] - 0.5) < 0.15) & (rel[:, 2] < 0.6)] = detail
+            col[n[:, 2] > 0.9] = accent
+            col[n[:, 2] < -0.9] = 0.6 * base
     elif spec.family == "can":
         label = (rel[:, 2] > 0.08) & (rel[:, 2] < 0.92)
         col[~label] = detail  # metal lids and rims
         stripe = label & (rel[:, 2] > 0.45) & (rel[:, 2] < 0.60)
         col[stripe] = accent
         angle = np.arctan2(c[:, 1], c[:, 0])
-        col[label & (np.sin(3 * angle) > 0.85)] = 0.5 * (base + accent)
+        if distinct:  # one logo and one bar around the label; top lid and bottom differ
+            col[label & (np.abs(angle) < 0.6) & (rel[:, 2] > 0.15) & (rel[:, 2] < 0.42)] = detail
+            col[label & (angle > 2.0) & (angle < 2.35)] = accent
+            col[rel[:, 2] < 0.08] = 0.55 * base
+        else:
+            col[label & (np.sin(3 * angle) > 0.85)] = 0.5 * (base + accent)
     elif spec.family == "marker":
         col[rel[:, 2] > 0.75] = detail  # cap
         label = (rel[:, 2] > 0.25) & (rel[:, 2] < 0.6) & (np.arctan2(c[:, 1], c[:, 0]) > 0)
@@ -174,7 +197,9 @@ def _face_colors(spec: ObjectSpec, mesh: trimesh.Trimesh, rng: np.random.Generat
     elif spec.family == "bottle":
         label = (rel[:, 2] > 0.2) & (rel[:, 2] < 0.6)
         col[label] = accent
-        col[label & (np.sin(np.arctan2(c[:, 1], c[:, 0]) * 2) > 0.7)] = _WHITE
+        angle = np.arctan2(c[:, 1], c[:, 0])
+        # distinct: the white print on the front only, not twice around the bottle
+        col[label & ((np.abs(angle) < 0.5) if distinct else (np.sin(angle * 2) > 0.7))] = _WHITE
         col[rel[:, 2] > 0.86] = detail  # cap
     elif spec.family == "fruit":
         # Smooth two-tone blush plus speckles; a dark stem region at the top.
@@ -189,20 +214,23 @@ def _face_colors(spec: ObjectSpec, mesh: trimesh.Trimesh, rng: np.random.Generat
 
 
 @cache
-def build_object_mesh(obj_id: int) -> trimesh.Trimesh:
-    """Textured mesh of object ``obj_id`` (object frame, metres, centred on its bounds).
+def build_object_mesh(obj_id: int, texture_style: str = "repeating") -> trimesh.Trimesh:
+    """Textured mesh of object ``obj_id`` (object frame, metres, centred on its bounds); the
+    geometry does not depend on ``texture_style`` (one of :data:`TEXTURE_STYLES`).
 
     Cached per process; callers must copy before transforming it.
     """
     if obj_id not in OBJECTS:
         raise KeyError(f"unknown DTTD-Mobile object id {obj_id}; known: {sorted(OBJECTS)}")
+    if texture_style not in TEXTURE_STYLES:
+        raise ValueError(f"texture_style must be one of {TEXTURE_STYLES}, got {texture_style!r}")
     spec = OBJECTS[obj_id]
     mesh = _shape_mesh(spec)
     v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=MAX_EDGE_M)
     mesh = trimesh.Trimesh(v, f, process=True)
     mesh.apply_translation(-mesh.bounds.mean(axis=0))
     rng = np.random.default_rng(1000 + obj_id)  # fixed: the object set never depends on the seed
-    mesh.visual.face_colors = _face_colors(spec, mesh, rng)
+    mesh.visual.face_colors = _face_colors(spec, mesh, rng, texture_style)
     return mesh
 
 

@@ -21,6 +21,7 @@ from dttd.geometry import pose_matrix_np, random_rotation_np
 from .objects import OBJECTS, build_object_mesh
 
 __all__ = [
+    "RESTING_POSES",
     "Background",
     "RenderResult",
     "Scene",
@@ -142,8 +143,16 @@ def _room(T_cw: np.ndarray, rng: np.random.Generator, half: np.ndarray, floor_z:
     return quads
 
 
-def _resting_rotation(rng: np.random.Generator, obj_id: int) -> np.ndarray:
-    """Object-to-table rotation: one of the six axis-aligned faces down, random yaw."""
+RESTING_POSES = ("any_face", "upright")
+
+
+def _resting_rotation(rng: np.random.Generator, obj_id: int, resting_pose: str = "any_face"):
+    """``(3, 3)`` object-to-table rotation: an axis-aligned face down, random yaw.
+
+    ``"any_face"``: boxes, cans and bottles rest on any of their six faces. ``"upright"``: they
+    stand on their base (object z up), as groceries usually stand on a table. In both, fruit
+    stands on its base and markers lie on their side.
+    """
     faces_down = [np.eye(3), np.diag([1.0, -1.0, -1.0]),
                   np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),
                   np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),
@@ -151,7 +160,7 @@ def _resting_rotation(rng: np.random.Generator, obj_id: int) -> np.ndarray:
                   np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]])]  # fmt: skip
     fam = OBJECTS[obj_id].family
     # Fruit stands on its base, markers lie on their side, everything else rests on any face.
-    if fam == "fruit":
+    if fam == "fruit" or (resting_pose == "upright" and fam != "marker"):
         base = faces_down[0]
     elif fam == "marker":
         base = faces_down[int(rng.integers(2, 6))]
@@ -162,13 +171,13 @@ def _resting_rotation(rng: np.random.Generator, obj_id: int) -> np.ndarray:
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ base
 
 
-def _sample_table_scene(rng, ids, K, size) -> tuple[dict, list]:
+def _sample_table_scene(rng, ids, K, size, resting_pose="any_face") -> tuple[dict, list]:
     """Objects resting on a table top (world z = 0), camera above it looking down."""
     placed: list[tuple[np.ndarray, float]] = []
     world_poses = {}
     for obj_id in ids:
         mesh = build_object_mesh(obj_id)
-        R = _resting_rotation(rng, obj_id)
+        R = _resting_rotation(rng, obj_id, resting_pose)
         ext = np.abs(R) @ mesh.extents  # axis-aligned extents after rotation
         radius = 0.5 * float(np.hypot(ext[0], ext[1]))
         for _ in range(50):  # rejection: footprints must not interpenetrate
@@ -229,13 +238,17 @@ def sample_scene(
     object_ids: list[int],
     objects_per_frame: tuple[int, int],
     table_probability: float = 0.6,
+    resting_pose: str = "any_face",
 ) -> Scene:
     """Random scene: ``objects_per_frame`` (min, max) distinct objects from ``object_ids``, on a
-    table (probability ``table_probability``) or floating before the room's walls, random light."""
+    table (probability ``table_probability``, resting as ``resting_pose`` says, see
+    :data:`RESTING_POSES`) or floating before the room's walls, random light."""
+    if resting_pose not in RESTING_POSES:
+        raise ValueError(f"resting_pose must be one of {RESTING_POSES}, got {resting_pose!r}")
     n = int(rng.integers(objects_per_frame[0], objects_per_frame[1] + 1))
     ids = [int(i) for i in rng.choice(object_ids, size=min(n, len(object_ids)), replace=False)]
     if rng.random() < table_probability:
-        poses, backgrounds = _sample_table_scene(rng, ids, K, size)
+        poses, backgrounds = _sample_table_scene(rng, ids, K, size, resting_pose)
     else:
         poses, backgrounds = _sample_free_scene(rng, ids, K, size)
     light = rng.normal(size=3) + np.array([0.0, -1.0, -1.5])  # mostly from above/behind camera
@@ -334,8 +347,10 @@ def render_scene(
     rng: np.random.Generator,
     image_noise_std: float = 3.0,
     blur_probability: float = 0.3,
+    texture_style: str = "repeating",
 ) -> RenderResult:
-    """Ray-cast ``scene`` at ``size = (W, H)``: Lambert + ambient shading, sensor noise, blur."""
+    """Ray-cast ``scene`` at ``size = (W, H)``: Lambert + ambient shading, sensor noise, blur;
+    objects carry their ``texture_style`` prints (``objects.TEXTURE_STYLES``)."""
     W, H = size
     dirs = _pixel_rays(tuple(np.asarray(K, float).ravel()), tuple(size))
     owner, face, depth = first_hits(scene, K, size)
@@ -344,7 +359,7 @@ def render_scene(
     normal = np.zeros((H * W, 3), np.float32)
     for obj_id, T in scene.poses.items():
         sel = owner == obj_id
-        mesh = build_object_mesh(obj_id)
+        mesh = build_object_mesh(obj_id, texture_style)
         surf[sel] = mesh.visual.face_colors[face[sel], :3]
         normal[sel] = mesh.face_normals[face[sel]] @ T[:3, :3].T
     for k, bg in enumerate(scene.backgrounds):
