@@ -1,7 +1,7 @@
 # The main job's data (the default): synthetic tabletop scenes, as DTTD-Mobile's real captures
 # are. Every frame is a table with the camera looking down on it; groceries stand on their base
 # (markers lie on their side) at a random yaw, and every side of an object is printed
-# differently, so the colour image determines the orientation. Everything else (sizes, LiDAR
+# differently, so the colour image shows the orientation. Everything else (sizes, LiDAR
 # noise, seed) is `data=synthetic`'s.
 # `data=synthetic` is the broader mix that the CPU ablation sweeps (experiment=ablation_cpu) were
 # measured on: 60% tables with objects resting on any face, 40% objects floating in uniformly

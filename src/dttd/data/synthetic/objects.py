@@ -28,7 +28,8 @@ MAX_EDGE_M = 0.01  # subdivide faces to this edge length so face colours can dra
 #: ``"repeating"``: prints that repeat around an object (both large faces of a box alike, a can's
 #: marks three times around it), so several orientations look the same. ``"distinct"``: every
 #: side printed differently (one logo per can and bottle; front, back, sides, top and bottom of a
-#: box all differ), as on real packaging, so the colour image determines the orientation.
+#: box all differ), as on real packaging, so the colour image shows the orientation from most
+#: viewpoints.
 TEXTURE_STYLES = ("repeating", "distinct")
 
 
