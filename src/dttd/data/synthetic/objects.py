@@ -226,10 +226,13 @@ def build_object_mesh(obj_id: int, texture_style: str = "repeating") -> trimesh.
     if texture_style not in TEXTURE_STYLES:
         raise ValueError(f"texture_style must be one of {TEXTURE_STYLES}, got {texture_style!r}")
     spec = OBJECTS[obj_id]
-    mesh = _shape_mesh(spec)
-    v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=MAX_EDGE_M)
-    mesh = trimesh.Trimesh(v, f, process=True)
-    mesh.apply_translation(-mesh.bounds.mean(axis=0))
+    if texture_style != "repeating":  # the default style's geometry, recoloured
+        mesh = build_object_mesh(obj_id).copy()
+    else:
+        mesh = _shape_mesh(spec)
+        v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=MAX_EDGE_M)
+        mesh = trimesh.Trimesh(v, f, process=True)
+        mesh.apply_translation(-mesh.bounds.mean(axis=0))
     rng = np.random.default_rng(1000 + obj_id)  # fixed: the object set never depends on the seed
     mesh.visual.face_colors = _face_colors(spec, mesh, rng, texture_style)
     return mesh

@@ -159,7 +159,7 @@ def _resting_rotation(rng: np.random.Generator, obj_id: int, resting_pose: str =
                   np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]]),
                   np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]])]  # fmt: skip
     fam = OBJECTS[obj_id].family
-    # Fruit stands on its base, markers lie on their side, everything else rests on any face.
+    # Fruit stands on its base, markers lie on their side, the rest as resting_pose says.
     if fam == "fruit" or (resting_pose == "upright" and fam != "marker"):
         base = faces_down[0]
     elif fam == "marker":
