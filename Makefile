@@ -39,13 +39,13 @@ test-slow: $(STAMP) ## Run only the slow tests
 
 .PHONY: lint
 lint: $(STAMP) ## ruff check and format check
-	$(PY) -m ruff check src tests benchmarks notebooks
-	$(PY) -m ruff format --check src tests benchmarks notebooks
+	$(PY) -m ruff check src tests benchmarks notebooks tools
+	$(PY) -m ruff format --check src tests benchmarks notebooks tools
 
 .PHONY: format
 format: $(STAMP) ## Apply ruff fixes and formatting
-	$(PY) -m ruff check --fix src tests benchmarks notebooks
-	$(PY) -m ruff format src tests benchmarks notebooks
+	$(PY) -m ruff check --fix src tests benchmarks notebooks tools
+	$(PY) -m ruff format src tests benchmarks notebooks tools
 
 SCALE ?= cpu
 .PHONY: ablation

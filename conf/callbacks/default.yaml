@@ -26,6 +26,9 @@ decay:
   factor: ${optim.decay_factor}
   margin_factor: ${optim.decay_margin_factor}
   monitor: val/add_mean
+learning_curve:             # <run>/learning_curve.{csv,png}: validation figures against minutes
+  _target_: dttd.lit.callbacks.LearningCurve
+  dirpath: ${paths.output_dir}
 progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar
   refresh_rate: 1

@@ -56,5 +56,5 @@ optim:
 trainer:
   max_epochs: 8
   max_time: "00:00:13:00"   # safety net on top of the epochs: the test stage always runs
-  precision: 32-true
+  precision: auto           # bf16 autocast where the CPU has native bf16 (AMX, AVX512-BF16), else fp32
   log_every_n_steps: 20

@@ -112,7 +112,13 @@ def test_ddp_metrics_match_single_process_eval(tiny_cli, tiny_data_dir, tmp_path
     # AUCs and rates must be exactly equal. The median pose errors take one instance's value, so
     # they carry the ~1e-8 float32 round-off between DDP's kernels (one thread per process, no
     # oneDNN) and the single process's; the per-instance CSV below is equal to its 6 digits.
-    medians = ("rot_err_median", "trans_err_median")
+    medians = (
+        "rot_err_median",
+        "rot_err_sym_median",
+        "rot_err_shape_median",
+        "trans_err_median",
+        "mssd_ar",
+    )
     for ddp_block, single_block in [
         (ddp["all"], single["all"]),
         *((ddp["per_object"][k], single["per_object"].get(k)) for k in ddp["per_object"]),
@@ -129,9 +135,12 @@ def test_ddp_metrics_match_single_process_eval(tiny_cli, tiny_data_dir, tmp_path
         ddp_rows = sorted(map(tuple, csv.reader(f)))
     with open(eval_dir / "test" / "per_instance.csv") as f:
         single_rows = sorted(map(tuple, csv.reader(f)))
-    assert len(ddp_rows) == len(single_rows) and ddp_rows[0][-2] == "rot_err_deg"  # the header
+    header = next(r for r in ddp_rows if r[0] == "frame")
+    exact = header.index("rot_err_deg")  # frame, class, ADD, ADD-S, ADD(S), depth-ADD before it
+    assert len(ddp_rows) == len(single_rows)
     for a, b in zip(ddp_rows, single_rows, strict=True):
-        assert a[:-2] == b[:-2]  # frame, class, ADD, ADD-S, ADD(S), depth-ADD: equal digits
-        if a[-2] != "rot_err_deg":  # the pose errors carry float32 round-off (see above)
-            assert float(a[-2]) == pytest.approx(float(b[-2]), abs=1e-3)
-            assert float(a[-1]) == pytest.approx(float(b[-1]), abs=2e-6)
+        assert a[:exact] == b[:exact]  # equal digits
+        if a[0] != "frame":  # the pose errors carry float32 round-off (see above)
+            for name, x, y in zip(header[exact:], a[exact:], b[exact:], strict=True):
+                tol = 1e-3 if name.endswith("_deg") else 2e-6
+                assert float(x) == pytest.approx(float(y), abs=tol), name

@@ -201,3 +201,47 @@ def test_eval_rejects_a_conflicting_model_override(tiny_cfg, tmp_path):
     with pytest.raises(ConfigError, match="num_points is fixed"):
         merge_eval_config(same, trained, ["data.num_points=64"])
     assert OmegaConf.select(merged, "train") is None
+
+
+def test_learning_curve_is_written_and_continues_on_resume(tiny_cfg, tmp_path):
+    import csv as _csv
+
+    out = tmp_path / "curve"
+    train(tiny_cfg("trainer.max_epochs=2", output_dir=out))
+    rows = list(_csv.DictReader((out / "learning_curve.csv").open()))
+    assert [float(r["epoch"]) for r in rows] == [1.0, 2.0]
+    minutes = [float(r["minutes"]) for r in rows]
+    assert 0 < minutes[0] < minutes[1]
+    assert {"val/add_auc", "val/rot_err_median", "val/rot_err_sym_median"} <= set(rows[0])
+    assert (out / "learning_curve.png").stat().st_size > 1000
+    train(tiny_cfg("trainer.max_epochs=3", f"ckpt_path={out}/checkpoints/last.ckpt",
+                   output_dir=tmp_path / "resumed"))  # fmt: skip
+    rows = list(_csv.DictReader((out / "learning_curve.csv").open()))
+    assert [float(r["epoch"]) for r in rows] == [1.0, 2.0, 3.0]
+    assert float(rows[2]["minutes"]) > float(rows[1]["minutes"])
+
+
+def test_symmetry_warmup_switches_the_loss_after_its_epochs(tiny_cfg, tmp_path):
+    """The shape-symmetric loss is on for exactly ``loss.symmetry_warmup_epochs``."""
+    cfg = tiny_cfg("loss.symmetry_warmup_epochs=1", "trainer.max_epochs=2",
+                   output_dir=tmp_path / "warm")  # fmt: skip
+    seen = []
+
+    class Probe(pl.Callback):
+        def on_train_batch_start(self, trainer, module, batch, batch_idx):
+            seen.append((trainer.current_epoch, module.in_symmetry_warmup()))
+
+    train(cfg, extra_callbacks=[Probe()])
+    assert {w for e, w in seen if e == 0} == {True}
+    assert {w for e, w in seen if e == 1} == {False}
+
+
+def test_shape_symmetry_table_pads_with_the_identity():
+    from dttd.data.synthetic.objects import object_info
+    from dttd.lit.module import shape_symmetry_table
+
+    table, counts = shape_symmetry_table({0: object_info(1), 2: object_info(2)}, 4, steps=12)
+    assert counts.tolist() == [4, 1, 24, 1]
+    assert table.shape == (4, 24, 4, 4)  # the can: 12 steps x (identity, flip)
+    torch.testing.assert_close(table[1], torch.eye(4).expand(24, 4, 4))  # no info: identity
+    torch.testing.assert_close(table[0, 4:], torch.eye(4).expand(20, 4, 4))  # box: 4, padded

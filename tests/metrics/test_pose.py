@@ -83,7 +83,7 @@ def test_pooled_per_object_and_mean_of_objects():
     d = expected_distances(model_points, batch)
     obj = batch["obj_id"]
 
-    assert set(result) == {"all", "mean_of_objects", "per_object"}
+    assert set(result) == {"all", "mean_of_objects", "per_object", "per_family"}
     assert list(result["per_object"]) == ["box", "bowl", "can"]
     assert BLOCK_KEYS | {"depth_add"} <= set(result["all"])
     for name in ("add", "adds", "add_s"):

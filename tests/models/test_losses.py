@@ -127,3 +127,74 @@ def test_dis_is_the_most_confident_points_distance(make_batch):
     torch.testing.assert_close(parts["dis"], torch.tensor(0.02), atol=1e-6, rtol=1e-5)
     expected_add = (conf[0] * torch.where(torch.arange(48) == 7, 0.02, 0.05 * math.sqrt(3))).mean()
     torch.testing.assert_close(parts["add"], expected_add, atol=1e-6, rtol=1e-5)
+
+
+def test_symmetric_loss_is_the_minimum_over_the_copies(make_batch):
+    """With the shape symmetries of a box, a prediction a half turn off the ground truth costs
+    nothing; the plain loss charges it; and the symmetric loss never exceeds the plain one."""
+    from dttd.data.synthetic.objects import shape_symmetries
+    from dttd.symmetry import symmetry_transforms
+
+    b = make_batch(B=2, M=30)
+    S = torch.as_tensor(symmetry_transforms(shape_symmetries(1)), dtype=torch.float32)
+    sym = S[None].expand(2, -1, -1, -1)
+    half = torch.diag(torch.tensor([-1.0, -1.0, 1.0]))
+    conf = torch.full((2, 5), 0.9)
+    loss = PoseLoss(cdl_reference="none")
+    flipped = _out_from_poses(b["R"] @ half, b["t"], conf)
+    assert float(loss(flipped, b, symmetries=sym)["dis"]) < 1e-6
+    assert float(loss(flipped, b)["dis"]) > 0.01
+    R = random_rotation(2)
+    other = _out_from_poses(R, b["t"] + 0.01, conf)
+    assert float(loss(other, b, symmetries=sym)["add"]) <= float(loss(other, b)["add"]) + 1e-7
+
+
+def test_nearest_symmetric_target_against_brute_force(make_batch):
+    from dttd.data.synthetic.objects import shape_symmetries
+    from dttd.models.losses import nearest_symmetric_target
+    from dttd.symmetry import symmetry_transforms
+
+    b = make_batch(B=3, M=40)
+    S = torch.as_tensor(symmetry_transforms(shape_symmetries(2), 12), dtype=torch.float32)
+    S = S[None].expand(3, -1, -1, -1)
+    R = random_rotation(3 * 4).view(3, 4, 3, 3)
+    t = b["t"][:, None] + 0.01 * torch.randn(3, 4, 3)
+    R_t, t_t, _ = nearest_symmetric_target(R, t, b["R"], b["t"], b["model_points"], S)
+    R_k = b["R"][:, None] @ S[..., :3, :3]
+    t_k = b["t"][:, None] + (b["R"][:, None] @ S[..., :3, 3:]).squeeze(-1)
+    pred = transform_points(R, t, b["model_points"][:, None])  # (B, N, M, 3)
+    copies = transform_points(R_k, t_k, b["model_points"][:, None])  # (B, K, M, 3)
+    msd = ((pred[:, :, None] - copies[:, None]) ** 2).sum(-1).mean(-1)  # (B, N, K)
+    best = msd.argmin(-1)
+    idx = torch.arange(3)[:, None]
+    torch.testing.assert_close(R_t, R_k[idx, best])
+    torch.testing.assert_close(t_t, t_k[idx, best])
+
+
+def test_coordinate_loss_targets_the_object_frame(make_batch):
+    from dttd.models.losses import coordinate_loss
+
+    b = make_batch(B=2, M=200, N=30)
+    local = (b["points"] - b["t"][:, None]) @ b["R"]  # the points in the object frame
+    # A perfect prediction of the nearest model points: zero; shifted by 5 cm: about 5 cm.
+    from dttd.models.losses import nearest_indices
+
+    nn = nearest_indices(local, b["model_points"])
+    exact = b["model_points"].gather(1, nn[..., None].expand(-1, -1, 3))
+    mp, pts, R, t = b["model_points"], b["points"], b["R"], b["t"]
+    assert float(coordinate_loss(exact, pts, R, t, mp)) < 1e-10
+    # Huber per coordinate, divided by its threshold (1 cm): a 5 cm error on every coordinate
+    # costs 5 cm - 0.5 cm.
+    shifted = exact + 0.05
+    assert float(coordinate_loss(shifted, pts, R, t, mp)) == pytest.approx(0.05 - 0.005, rel=1e-4)
+
+
+def test_six_d_head_outputs_rotations():
+    from dttd.models.heads import rotation_from_6d
+
+    x = torch.randn(7, 6, dtype=torch.float64)
+    R = rotation_from_6d(x)
+    eye = torch.eye(3, dtype=torch.float64).expand(7, 3, 3)
+    torch.testing.assert_close(R.transpose(-1, -2) @ R, eye)
+    torch.testing.assert_close(torch.linalg.det(R), torch.ones(7, dtype=torch.float64))
+    torch.testing.assert_close(rotation_from_6d(torch.tensor([1.0, 0, 0, 0, 1, 0])), torch.eye(3))

@@ -325,6 +325,11 @@ class DTTDDataModule(L.LightningDataModule):
     def eval_model_points(self) -> dict[int, torch.Tensor]:
         return self._ref().eval_model_points
 
+    @property
+    def object_info(self) -> dict:
+        """``{class index: ObjectInfo}``: diameters, appearance and shape symmetries, families."""
+        return self._ref().object_info
+
     # -- loaders ------------------------------------------------------------------------------
 
     def _loader(self, dataset: Dataset | None, *, train: bool) -> DataLoader:

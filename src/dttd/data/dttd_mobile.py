@@ -8,6 +8,8 @@ Layout (``root`` is the dataset root)::
     root/data/<scene>/data/<00000>_meta.json   {"objects": [ids], "object_poses": {"id": 4x4},
                                                 "intrinsic": 3x3, "distortion": [...]}
     root/objects/<name>/points.xyz             "x y z" per line, metres, object frame
+    root/objects/models_info.json              optional, BOP form: diameters, symmetries
+                                               (keyed by the ids of objectids.csv)
     root/config/train_data_list.txt            one frame per line, e.g. "scene38/data/00001"
     root/config/test_data_list.txt
     root/config/objectids.csv                  header "id,name"
@@ -58,17 +60,24 @@ from dttd.data.instances import (
     resolve_split,
     resolve_symmetric,
 )
+from dttd.data.object_info import listed_symmetric
+from dttd.symmetry import ObjectInfo, write_models_info
 
 __all__ = [
+    "MODELS_INFO",
     "DTTDMobileDataset",
     "frame_is_complete",
     "frame_paths",
     "read_objectids",
     "write_frame",
+    "write_models_info_file",
     "write_object_points",
     "write_objectids",
     "write_split",
 ]
+
+#: Where the layout keeps the objects' BOP-style info (diameters, symmetries), relative to the root.
+MODELS_INFO = "objects/models_info.json"
 
 FRAME_SUFFIXES = {
     "color": "_color.jpg",
@@ -181,6 +190,16 @@ def write_object_points(root: str | os.PathLike, name: str, points: np.ndarray) 
     np.savetxt(tmp, np.asarray(points, dtype=np.float64), fmt="%.6f")
     os.replace(tmp, path)
     return path
+
+
+def write_models_info_file(
+    root: str | os.PathLike, infos: Mapping[int, ObjectInfo], points: Mapping[int, np.ndarray]
+) -> Path:
+    """Write ``root/objects/models_info.json`` (BOP form) for the objects ``infos`` (keyed by
+    their ids in ``objectids.csv``), with bounding boxes from their CAD ``points`` (metres)."""
+    path = Path(root) / MODELS_INFO
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return write_models_info(path, infos, points)
 
 
 def write_objectids(root: str | os.PathLike, objects: Mapping[int, str]) -> Path:
@@ -304,7 +323,9 @@ class DTTDMobileDataset(InstanceDataset):
         min_valid_pixels: instances with fewer ``mask & depth > 0`` pixels are skipped at
             index time (counted in ``skipped["too_few_valid_pixels"]``).
         seed: seeds the model point subsets and the evaluation sampling.
-        symmetric_classes: override (0-based indices or names); DTTD-Mobile has none.
+        symmetric_classes: override of the ADD-S classes (0-based indices or names); default:
+            the classes with appearance symmetries in ``objects/models_info.json`` (none for the
+            DTTD-Mobile release, which has no such file).
         cache_crops: ``"none"``, ``"lazy"`` (fill an in-RAM crop cache on first use; ``True``)
             or ``"preload"`` (decode every crop now, shared with forked workers).
         index_cache: keep the instance index in ``root/.dttd_cache/`` keyed by the split
@@ -363,12 +384,16 @@ class DTTDMobileDataset(InstanceDataset):
         ids = read_objectids(self.objects_file)
         self.class_names = {i - 1: name for i, name in sorted(ids.items())}
         self.num_classes = max(ids)
-        self.symmetric_classes = resolve_symmetric(symmetric_classes, (), self.class_names)
         self.eval_model_points = {
             c: torch.from_numpy(load_points_xyz(p))
             for c, name in self.class_names.items()
             if (p := self.root / "objects" / name / "points.xyz").is_file()
         }
+        self.object_info_source = (self.root / MODELS_INFO, [])
+        default = listed_symmetric(self.root / MODELS_INFO, self.class_names)
+        self.symmetric_classes = resolve_symmetric(
+            symmetric_classes, [self.class_names[c] for c in default], self.class_names
+        )
         self._build(split_path, (self.objects_file,))
 
     def _index_frame(self, position: int, frame: str) -> tuple[list[InstanceRecord], dict]:

@@ -644,7 +644,9 @@ class InstanceDataset(torch.utils.data.Dataset, abc.ABC):
     """Map-style dataset over object instances; the formats subclass it.
 
     Subclasses set ``root``, ``frames``, ``class_names``, ``num_classes``,
-    ``symmetric_classes`` and ``eval_model_points`` before calling :meth:`_build`, and
+    ``symmetric_classes``, ``eval_model_points`` and ``object_info_source`` (what
+    :attr:`object_info` reads: diameters, symmetries, families) before calling :meth:`_build`,
+    and
     implement :meth:`_index_frame` (read a frame's labels, return its instances and skip
     reasons) and :meth:`_read_crop` (decode one instance's crop).
     """
@@ -657,6 +659,10 @@ class InstanceDataset(torch.utils.data.Dataset, abc.ABC):
     num_classes: int
     symmetric_classes: list[int]
     eval_model_points: dict[int, torch.Tensor]
+    #: ``(models_info.json path, classes the release lists as symmetric)``: where
+    #: :attr:`object_info` comes from (read, or estimated, on first use: indexing never waits
+    #: for it).
+    object_info_source: tuple[Path, list[int]]
 
     def _init_options(
         self,
@@ -914,6 +920,20 @@ class InstanceDataset(torch.utils.data.Dataset, abc.ABC):
             depth_add_m=rec.depth_add,
             **common,
         )
+
+    @property
+    def object_info(self) -> dict:
+        """``{class index: ObjectInfo}`` (:mod:`dttd.data.object_info`), loaded on first use."""
+        cached = self.__dict__.get("_object_info")
+        if cached is None:
+            from dttd.data.object_info import load_object_info
+
+            path, listed = self.object_info_source
+            cached = load_object_info(
+                self.root, path, self.class_names, self.eval_model_points, listed
+            )
+            self.__dict__["_object_info"] = cached
+        return cached
 
     def instance_frames(self) -> list[str]:
         """Frame id of every instance, in index order."""

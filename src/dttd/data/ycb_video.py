@@ -9,6 +9,8 @@ Layout (``root`` is the dataset root)::
                                       intrinsic_matrix 3x3, ...
     root/data_syn/NNNNNN-*            synthetic frames (same files)
     root/models/<name>/points.xyz     metres, object frame (~2,600 points)
+    root/models/models_info.json      optional, BOP form (diameters, symmetries), keyed by the
+                                      1-based class index
     root/image_sets/classes.txt       one class name per line (1-based)
     root/image_sets/keyframe.txt      test keyframes, e.g. "0048/000001"
     root/results_PoseCNN_RSS2018/NNNNNN.mat   PoseCNN segmentation, by keyframe order
@@ -54,8 +56,10 @@ from dttd.data.instances import (
     resolve_split,
     resolve_symmetric,
 )
+from dttd.data.object_info import listed_symmetric
 
 __all__ = [
+    "MODELS_INFO",
     "YCB_CAMERAS",
     "YCB_SYMMETRIC",
     "YCBVideoDataset",
@@ -66,6 +70,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+#: The objects' BOP-style info (diameters, symmetries), relative to the root; optional.
+MODELS_INFO = "models/models_info.json"
 YCB_SYMMETRIC = (
     "024_bowl",
     "036_wood_block",
@@ -153,7 +159,12 @@ class YCBVideoDataset(InstanceDataset):
         posecnn_dir: default ``root/results_PoseCNN_RSS2018``.
         intrinsics_tolerance: relative deviation of the meta ``intrinsic_matrix`` from the
             documented camera of the video above which a warning is logged.
-        symmetric_classes: override (0-based indices or names); default :data:`YCB_SYMMETRIC`.
+        symmetric_classes: override of the ADD-S classes (0-based indices or names); default
+            the classes with appearance symmetries in ``models/models_info.json`` where the
+            release has one (ids it leaves out keep :data:`YCB_SYMMETRIC`), else
+            :data:`YCB_SYMMETRIC`. ``object_info`` (diameters, symmetries) reads that file, or
+            estimates the shape symmetries from the points and gives :data:`YCB_SYMMETRIC` them
+            as appearance ones (:mod:`dttd.data.object_info`).
 
     The other options are those of :class:`~dttd.data.dttd_mobile.DTTDMobileDataset`.
     ``depth_add`` is NaN (YCB-Video has no reference depth).
@@ -217,14 +228,17 @@ class YCBVideoDataset(InstanceDataset):
         )
         self.class_names = read_classes(self.objects_file)
         self.num_classes = len(self.class_names)
-        self.symmetric_classes = resolve_symmetric(
-            symmetric_classes, YCB_SYMMETRIC, self.class_names
-        )
         self.eval_model_points = {
             c: torch.from_numpy(load_points_xyz(p))
             for c, name in self.class_names.items()
             if (p := self.root / "models" / name / "points.xyz").is_file()
         }
+        listed = resolve_symmetric(None, YCB_SYMMETRIC, self.class_names)
+        self.object_info_source = (self.root / MODELS_INFO, listed)
+        default = listed_symmetric(self.root / MODELS_INFO, self.class_names, listed)
+        self.symmetric_classes = resolve_symmetric(
+            symmetric_classes, [self.class_names[c] for c in default], self.class_names
+        )
         self._build(split_path, (self.objects_file,))
         if self.intrinsics_mismatch:
             log.warning(

@@ -19,7 +19,13 @@ from lightning.pytorch.utilities import rank_zero_info
 
 from dttd.lit.schedule import WarmupCosineLR
 
-__all__ = ["AtomicCheckpointIO", "DenseFusionDecay", "TextProgress", "remove_stale_temporaries"]
+__all__ = [
+    "AtomicCheckpointIO",
+    "DenseFusionDecay",
+    "LearningCurve",
+    "TextProgress",
+    "remove_stale_temporaries",
+]
 
 
 class DenseFusionDecay(pl.Callback):
@@ -161,6 +167,8 @@ class TextProgress(pl.Callback):
                 "val/add_auc": "val ADD AUC",
                 "val/add_mean": "val mean ADD m",
                 "val/rot_err_median": "val median R err deg",
+                "val/rot_err_sym_median": "sym.-aware",
+                "val/rot_err_shape_median": "shape-sym.-aware",
                 "val/trans_err_median": "val median t err m",
                 "train/nonfinite_skipped": "skipped batches",
             },
@@ -169,6 +177,99 @@ class TextProgress(pl.Callback):
             f"epoch {trainer.current_epoch + 1}/{trainer.max_epochs} done, step "
             f"{trainer.global_step}: {figures} [{self._elapsed()}]"
         )
+
+
+class LearningCurve(pl.Callback):
+    """Validation figures against wall-clock training time, so a user sees whether more time
+    would help: ``<dirpath>/learning_curve.csv`` and ``learning_curve.png``, rewritten after
+    every validation (a killed run keeps its curve).
+
+    Minutes count from the start of training (validation included; data preparation not). The
+    rows are in this callback's ``state_dict``, so a resumed run continues the curve where the
+    checkpoint left it (the time of the interruption is not counted).
+
+    Args:
+        dirpath: where the two files go (the run's output directory).
+        keys: the logged validation metrics to record (missing ones are left empty).
+    """
+
+    KEYS = (
+        "val/add_auc",
+        "val/adds_auc",
+        "val/add_lt_2cm",
+        "val/rot_err_median",
+        "val/rot_err_sym_median",
+        "val/rot_err_shape_median",
+        "val/trans_err_median",
+    )
+
+    def __init__(self, dirpath: str | os.PathLike, keys: tuple[str, ...] | list[str] = KEYS):
+        self.dirpath = Path(dirpath)
+        self.keys = tuple(keys)
+        self.rows: list[dict[str, float]] = []
+        self._start = time.perf_counter()
+        self._offset = 0.0
+
+    @property
+    def state_key(self) -> str:
+        return "LearningCurve"
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"rows": [dict(r) for r in self.rows]}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.rows = [dict(r) for r in state_dict.get("rows", [])]
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self._start = time.perf_counter()
+        self._offset = float(self.rows[-1]["minutes"]) if self.rows else 0.0
+
+    def on_validation_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if trainer.sanity_checking or trainer.state.fn != "fit":
+            return
+        row = {
+            "minutes": self._offset + (time.perf_counter() - self._start) / 60.0,
+            "epoch": float(trainer.current_epoch + 1),
+            "step": float(trainer.global_step),
+        }
+        for key in self.keys:
+            value = trainer.callback_metrics.get(key)
+            row[key] = float(value) if value is not None else float("nan")
+        self.rows.append(row)
+        if trainer.is_global_zero:
+            self.write()
+
+    def write(self) -> tuple[Path, Path | None]:
+        """Write the CSV (and the PNG; a plotting failure never loses the CSV)."""
+        import csv
+        import io
+
+        self.dirpath.mkdir(parents=True, exist_ok=True)
+        csv_path = self.dirpath / "learning_curve.csv"
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=["minutes", "epoch", "step", *self.keys])
+        writer.writeheader()
+        writer.writerows(self.rows)
+        _atomic_text(csv_path, buf.getvalue())
+        try:
+            from dttd.metrics.plot import plot_learning_curve
+
+            fig = plot_learning_curve(self.rows)
+            png = self.dirpath / "learning_curve.png"
+            tmp = png.with_name(".learning_curve.tmp.png")
+            fig.savefig(tmp, dpi=110, bbox_inches="tight")
+            os.replace(tmp, png)
+            return csv_path, png
+        except Exception as err:  # the figure is a convenience; the CSV holds the data
+            logging.getLogger(__name__).warning("learning-curve figure failed: %s", err)
+            return csv_path, None
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+        f.write(text)
+    os.replace(tmp, path)
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):

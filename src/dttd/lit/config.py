@@ -96,6 +96,11 @@ class NetConfig:
     attention_dropout: float | None = None  # None = dropout (official); CPU preset: 0
     gff_dropout: float = 0.0
     head_widths: list[int] = field(default_factory=lambda: [640, 256, 128])
+    rotation_repr: str = "quat"  # quat (paper) | 6d
+    center_points: bool = False  # geometry branch sees points minus their median (CPU preset)
+    decoder_init_scale: float = 1.0  # decoder LayerNorm gain at init (official 1.0)
+    coordinate_head: bool = False  # per-point object coordinates for loss.coord_weight
+    symmetry_copies: int = 0  # >0: symmetry head over this many shape-symmetric copies
 
 
 @dataclass
@@ -108,9 +113,18 @@ class CDLConfig:
 
 @dataclass
 class LossConfig:
-    """ADD-with-confidence loss: the confidence regulariser's initial weight ``w``."""
+    """ADD-with-confidence loss: the confidence regulariser's initial weight ``w``, and the
+    symmetry-aware warm-up (off in the paper): for the first ``symmetry_warmup_epochs`` every
+    point's ADD is measured to the nearest copy of the ground truth under the object's *shape*
+    symmetries (what geometry alone cannot tell apart), continuous ones sampled at
+    ``symmetry_steps`` angles per turn; after it, the paper's ADD / ADD-S."""
 
     w: float = 0.015
+    symmetry_warmup_epochs: float = 0.0
+    symmetry_steps: int = 36
+    coord_weight: float = 0.0  # auxiliary object-coordinate loss (needs model.coordinate_head)
+    symmetry_weight: float = 0.02  # cross-entropy of the symmetry head (model.symmetry_copies)
+    symmetry_target: str = "nearest"  # copy the symmetric ADD is measured to: nearest | canonical
 
 
 @dataclass

@@ -41,7 +41,7 @@ from dttd.lit.baseline import centroid_baseline
 from dttd.lit.outputs import to_builtin, write_test_outputs
 from dttd.lit.schedule import WarmupCosineLR
 
-__all__ = ["METRIC_KEYS", "DTTDLitModule", "NonFiniteLossError"]
+__all__ = ["METRIC_KEYS", "DTTDLitModule", "NonFiniteLossError", "shape_symmetry_table"]
 
 #: PoseMetrics figures logged per stage (pooled over all instances).
 METRIC_KEYS = (
@@ -55,8 +55,33 @@ METRIC_KEYS = (
     "add_s_lt_1cm",
     "add_s_lt_2cm",
     "rot_err_median",
+    "rot_err_sym_median",
+    "rot_err_shape_median",
     "trans_err_median",
+    "mssd_ar",
 )
+
+
+def shape_symmetry_table(
+    object_info: Mapping[int, Any], num_classes: int, steps: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(num_classes, K, 4, 4)`` float32: each class's shape-symmetry transforms (continuous
+    ones at ``steps`` angles per turn), padded with the identity to the largest set ``K``;
+    classes without info get the identity alone. Also ``(num_classes,)`` int64: the counts."""
+    from dttd.symmetry import symmetry_transforms
+
+    sets = {
+        int(c): torch.as_tensor(symmetry_transforms(info.shape, steps), dtype=torch.float32)
+        for c, info in object_info.items()
+        if int(c) < num_classes
+    }
+    K = max([len(v) for v in sets.values()] + [1])
+    table = torch.eye(4).expand(num_classes, K, 4, 4).clone()
+    counts = torch.ones(num_classes, dtype=torch.int64)
+    for c, T in sets.items():
+        table[c, : len(T)] = T
+        counts[c] = len(T)
+    return table, counts
 
 
 #: The default handling of a non-finite loss (``conf/train.yaml``'s ``nonfinite_loss``).
@@ -125,6 +150,9 @@ class DTTDLitModule(pl.LightningModule):
             w=float(loss["w"]),
             cdl_weight=float(cdl["weight"]),
             cdl_reference=str(cdl["reference"]),
+            coord_weight=float(loss.get("coord_weight", 0.0)),
+            symmetry_weight=float(loss.get("symmetry_weight", 0.02)),
+            symmetry_target=str(loss.get("symmetry_target", "nearest")),
         )
         self.net: torch.nn.Module | None = None
         self.output_dir: Path | None = None  # where the test stage writes its tables
@@ -165,6 +193,11 @@ class DTTDLitModule(pl.LightningModule):
     def configure_model(self) -> None:
         if self.net is None:
             self.build(self._datamodule().num_classes)
+        if getattr(self.net, "symmetry_head", None) is not None and hasattr(
+            self, "shape_symmetry_lut"
+        ):
+            # The copies come from the data (a checkpoint's own table is loaded over them).
+            self.net.set_symmetries(self.shape_symmetry_lut, self.shape_symmetry_counts)
 
     def setup(self, stage: str) -> None:
         from dttd.metrics import PoseMetrics
@@ -185,12 +218,18 @@ class DTTDLitModule(pl.LightningModule):
         lut = torch.zeros(num_classes, dtype=torch.bool)
         lut[symmetric] = True
         self.register_buffer("symmetric_lut", lut, persistent=False)
+        object_info = {int(k): v for k, v in getattr(dm, "object_info", {}).items()}
+        steps = int(self.hparams.loss.get("symmetry_steps", 36))
+        table, counts = shape_symmetry_table(object_info, num_classes, steps)
+        self.register_buffer("shape_symmetry_lut", table, persistent=False)
+        self.register_buffer("shape_symmetry_counts", counts, persistent=False)
         model_points = {int(k): torch.as_tensor(v) for k, v in dm.eval_model_points.items()}
         for name in ("val", "test", "baseline"):
             self._metrics[name] = PoseMetrics(
                 model_points=model_points,
                 symmetric_classes=symmetric,
                 class_names=self.class_names,
+                object_info=object_info,
             )
 
     def _metric(self, name: str):
@@ -201,8 +240,26 @@ class DTTDLitModule(pl.LightningModule):
     def forward(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         return self.net(batch["rgb"], batch["points"], batch["choose"], batch["obj_id"])
 
+    def in_symmetry_warmup(self) -> bool:
+        """True while training uses the shape-symmetry-aware loss (``loss.symmetry_warmup_epochs``,
+        counted in optimiser steps so a fraction of an epoch works)."""
+        epochs = float(self.hparams.loss.get("symmetry_warmup_epochs", 0.0))
+        if epochs <= 0 or self._trainer is None or not self.training:
+            return False
+        batches = self.trainer.num_training_batches
+        accumulate = self.trainer.accumulate_grad_batches
+        per_epoch = max(1, math.ceil(batches / accumulate)) if math.isfinite(batches) else 1
+        return self.trainer.global_step < epochs * per_epoch
+
     def _loss(self, out: Mapping[str, torch.Tensor], batch: Mapping[str, Any]):
-        return self.loss_fn(out, batch, self.symmetric_lut[batch["obj_id"]])
+        obj_id = batch["obj_id"]
+        if self.in_symmetry_warmup() or getattr(self.net, "symmetry_head", None) is not None:
+            counts = self.shape_symmetry_counts[obj_id]
+            K = self.shape_symmetry_lut.shape[1]
+            valid = torch.arange(K, device=counts.device)[None] < counts[:, None]
+            return self.loss_fn(out, batch, symmetries=self.shape_symmetry_lut[obj_id],
+                                symmetry_valid=valid)  # fmt: skip
+        return self.loss_fn(out, batch, self.symmetric_lut[obj_id])
 
     def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor | None:
         skip = self.nonfinite["action"] == "skip"
@@ -210,7 +267,7 @@ class DTTDLitModule(pl.LightningModule):
         out = self(batch)
         parts = self._loss(out, batch)
         bs = int(batch["obj_id"].shape[0])
-        keys = [k for k in ("loss", "add", "chamfer") if k in parts]
+        keys = [k for k in ("loss", "add", "chamfer", "coords", "symmetry") if k in parts]
         finite = torch.isfinite(torch.stack([parts[k].detach().float() for k in keys])).tolist()
         bad = [k for k, ok in zip(keys, finite, strict=True) if not ok]  # one device sync
         if self._any_rank(bool(bad)):
@@ -225,6 +282,9 @@ class DTTDLitModule(pl.LightningModule):
         self.log("train/loss", parts["loss"], prog_bar=True, **log)
         self.log("train/loss_add", parts["add"], **log)
         self.log("train/loss_chamfer", parts["chamfer"], **log)
+        for extra in ("coords", "symmetry"):
+            if extra in parts:
+                self.log(f"train/loss_{extra}", parts[extra], **log)
         self.log("train/add_dist", parts["dis"], prog_bar=True, **log)
         self.log("train/w", float(self.loss_fn.w), on_step=True, on_epoch=False, batch_size=bs)
         lr = self.trainer.optimizers[0].param_groups[0]["lr"] if self.trainer.optimizers else 0.0

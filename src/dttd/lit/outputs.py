@@ -37,12 +37,21 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("adds_lt_1cm", "ADD-S <1cm"),
     ("adds_lt_2cm", "ADD-S <2cm"),
     ("rot_err_median", "R err median (deg)"),
+    ("rot_err_sym_median", "R err sym. median (deg)"),
+    ("rot_err_shape_median", "R err shape-sym. median (deg)"),
     ("trans_err_median", "t err median (m)"),
+    ("mssd_ar", "AR MSSD"),
     ("depth_add", "depth-ADD (m)"),
 )
 
 #: Decimals of the keys not shown with 2 (metres need 4; degrees 1). Counts are integers.
-_DIGITS = {"depth_add": 4, "trans_err_median": 4, "rot_err_median": 1}
+_DIGITS = {
+    "depth_add": 4,
+    "trans_err_median": 4,
+    "rot_err_median": 1,
+    "rot_err_sym_median": 1,
+    "rot_err_shape_median": 1,
+}
 
 #: ``per_instance.csv`` after frame, obj_id and name: (PoseMetrics.per_instance key, header,
 #: decimals). Degrees get 4 decimals: beyond that they only show float32 round-off.
@@ -52,7 +61,10 @@ PER_INSTANCE_COLUMNS: tuple[tuple[str, str, int], ...] = (
     ("add_s", "add_s", 6),
     ("depth_add", "depth_add", 6),
     ("rot_err", "rot_err_deg", 4),
+    ("rot_err_sym", "rot_err_sym_deg", 4),
+    ("rot_err_shape", "rot_err_shape_deg", 4),
     ("trans_err", "trans_err", 6),
+    ("mssd", "mssd", 6),
 )
 
 #: The figures of the model-vs-baseline comparison: the table's metric columns.
@@ -85,10 +97,13 @@ def _fmt(value: Any, key: str) -> str:
 
 
 def per_object_rows(results: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """One row per object (name order) plus the pooled and mean-of-objects rows, last."""
+    """One row per object (name order), one per object family (``family: <name>``, where the
+    objects have families), then the pooled and mean-of-objects rows, last."""
     rows = []
     for name, block in sorted(results["per_object"].items()):
         rows.append({"object": name, **{k: block.get(k) for k, _ in COLUMNS}})
+    for name, block in sorted(results.get("per_family", {}).items()):
+        rows.append({"object": f"family: {name}", **{k: block.get(k) for k, _ in COLUMNS}})
     rows.append({"object": "all (pooled)", **{k: results["all"].get(k) for k, _ in COLUMNS}})
     mean = results.get("mean_of_objects", {})
     rows.append({"object": "mean of objects", **{k: mean.get(k) for k, _ in COLUMNS}})

@@ -420,9 +420,22 @@ def _scalars(metrics: dict) -> dict[str, float]:
     return {k: float(v) for k, v in metrics.items() if torch.as_tensor(v).numel() == 1}
 
 
+def resolve_precision(trainer_cfg: DictConfig) -> DictConfig:
+    """``trainer.precision=auto`` -> what this machine runs best (:func:`auto_precision`)."""
+    if str(trainer_cfg.get("precision")) != "auto":
+        return trainer_cfg
+    from dttd.utils.hardware import auto_precision, describe_cpu
+
+    resolved = trainer_cfg.copy()
+    with open_dict(resolved):
+        resolved.precision = auto_precision(str(trainer_cfg.get("accelerator", "cpu")))
+    rank_zero_info(f"trainer.precision=auto -> {resolved.precision} ({describe_cpu()})")
+    return resolved
+
+
 def _make_trainer(cfg: DictConfig, callbacks: list, loggers: list) -> pl.Trainer:
     return instantiate(
-        cfg.trainer,
+        resolve_precision(cfg.trainer),
         callbacks=callbacks,
         logger=loggers if loggers else False,
         plugins=[AtomicCheckpointIO()],

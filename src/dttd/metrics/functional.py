@@ -37,10 +37,16 @@ __all__ = [
     "adds",
     "auc",
     "median",
+    "mssd",
+    "mssd_recall",
     "rate",
     "rotation_error_deg",
+    "rotation_error_sym_deg",
     "translation_error",
 ]
+
+#: BOP's MSSD thresholds, as fractions of the object diameter (0.05, 0.10, ..., 0.50).
+MSSD_THRESHOLDS = tuple(round(0.05 * k, 2) for k in range(1, 11))
 
 # Upper bound on the size of the largest temporary: point pairs held at once by the torch
 # backend, or query points by the KD-tree backend and the transforms. 2**20 pairs of float32 is
@@ -275,6 +281,102 @@ def rotation_error_deg(R_pred: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor
     trace = (R_pred.transpose(-1, -2) @ R_gt).diagonal(dim1=-2, dim2=-1).sum(-1)
     # Clamped: round-off pushes the cosine of (near-)identical rotations a little past 1.
     return torch.rad2deg(torch.arccos(((trace - 1.0) / 2.0).clamp(-1.0, 1.0)))
+
+
+def _check_symmetries(sym: torch.Tensor, B: int) -> torch.Tensor:
+    """``(K, 4, 4)`` shared or ``(B, K, 4, 4)`` per instance -> ``(B, K, 4, 4)`` (a view)."""
+    if sym.ndim == 3 and sym.shape[-2:] == (4, 4):
+        return sym.unsqueeze(0).expand(B, -1, -1, -1)
+    if sym.ndim == 4 and sym.shape[0] == B and sym.shape[-2:] == (4, 4):
+        return sym
+    raise ValueError(f"symmetries must be (K, 4, 4) or (B={B}, K, 4, 4), got {tuple(sym.shape)}")
+
+
+def rotation_error_sym_deg(
+    R_pred: torch.Tensor, R_gt: torch.Tensor, symmetries: torch.Tensor
+) -> torch.Tensor:
+    """Symmetry-aware rotation error: ``min_k`` angle between ``R_pred`` and ``R_gt S_k``.
+
+    Args:
+        R_pred, R_gt: ``(B, 3, 3)``.
+        symmetries: ``(K, 4, 4)`` (shared) or ``(B, K, 4, 4)``: the object's symmetry transforms
+            (:func:`dttd.symmetry.symmetry_transforms`, identity included; only the rotation
+            part is used).
+    Returns:
+        ``(B,)`` degrees in ``[0, 180]``; NaN where ``R_pred`` is not finite. With only the
+        identity this is :func:`rotation_error_deg`.
+    """
+    if R_pred.shape != R_gt.shape or R_pred.shape[-2:] != (3, 3) or R_pred.ndim != 3:
+        raise ValueError(
+            f"expected R_pred and R_gt (B,3,3), got {tuple(R_pred.shape)} and {tuple(R_gt.shape)}"
+        )
+    S = _check_symmetries(symmetries, R_pred.shape[0])[..., :3, :3].to(R_pred.dtype)
+    M = R_pred.transpose(-1, -2) @ R_gt  # (B, 3, 3); trace(M S_k) = cos-form of each candidate
+    trace = torch.einsum("bij,bkji->bk", M, S)
+    best = trace.max(dim=-1).values
+    out = torch.rad2deg(torch.arccos(((best - 1.0) / 2.0).clamp(-1.0, 1.0)))
+    return out.masked_fill(~R_pred.flatten(1).isfinite().all(1), float("nan"))
+
+
+def mssd(
+    R_pred: torch.Tensor,
+    t_pred: torch.Tensor,
+    R_gt: torch.Tensor,
+    t_gt: torch.Tensor,
+    points: torch.Tensor,
+    symmetries: torch.Tensor,
+    *,
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+) -> torch.Tensor:
+    """MSSD, the BOP Maximum Symmetry-aware Surface Distance:
+    ``min_k max_x ||R_pred x + t_pred - (R_gt (S_R,k x + S_t,k) + t_gt)||``.
+
+    Args:
+        R_pred, R_gt: ``(B, 3, 3)``; t_pred, t_gt: ``(B, 3)`` metres.
+        points: ``(M, 3)`` model points (object frame, metres), shared or ``(B, M, 3)``.
+        symmetries: ``(K, 4, 4)`` shared or ``(B, K, 4, 4)`` symmetry transforms (metres),
+            identity included.
+        chunk_size: about this many point distances are held at once.
+    Returns:
+        ``(B,)`` metres; NaN where a pose is not finite.
+    """
+    B, M = _check_inputs(R_pred, t_pred, R_gt, t_gt, points)
+    S = _check_symmetries(symmetries, B).to(R_pred.dtype)
+    K = S.shape[1]
+    out = []
+    for sl in _instance_chunks(B, K * M, chunk_size):
+        Rs = R_gt[sl, None] @ S[sl, :, :3, :3]  # (b, K, 3, 3) the equivalent ground truths
+        ts = t_gt[sl, None] + (R_gt[sl, None] @ S[sl, :, :3, 3:]).squeeze(-1)  # (b, K, 3)
+        D = R_pred[sl, None] - Rs
+        e = t_pred[sl, None] - ts
+        p = _points_of(points, sl)
+        p = p[:, None] if p.ndim == 3 else p  # (b, 1, M, 3) or (M, 3)
+        diff = p @ D.transpose(-1, -2) + e.unsqueeze(-2)  # (b, K, M, 3)
+        out.append(diff.norm(dim=-1).amax(dim=-1).amin(dim=-1))
+    if not out:
+        return R_pred.new_zeros(0)
+    finite = _finite_instances(R_pred, t_pred, R_gt, t_gt, points)
+    return torch.cat(out).masked_fill(~finite, float("nan"))
+
+
+def mssd_recall(mssd_values, diameters, thresholds: tuple[float, ...] = MSSD_THRESHOLDS) -> float:
+    """BOP's average recall of MSSD (``AR_MSSD``, x100): the mean over ``thresholds`` (fractions
+    of each instance's object diameter) of the share of instances with ``MSSD < threshold``.
+
+    Args:
+        mssd_values: ``(n,)`` per-instance MSSD, metres (non-finite = failure, kept in the count).
+        diameters: ``(n,)`` the instances' object diameters, metres.
+    Returns:
+        Percentage in ``[0, 100]``; NaN for no instances.
+    """
+    e = _as_distances(mssd_values)
+    d = _as_distances(diameters)
+    if e.numel() != d.numel():
+        raise ValueError(f"{e.numel()} MSSD values for {d.numel()} diameters")
+    if e.numel() == 0:
+        return float("nan")
+    recalls = [float((e < tau * d).to(torch.float64).mean()) for tau in thresholds]
+    return 100.0 * sum(recalls) / len(recalls)
 
 
 def translation_error(t_pred: torch.Tensor, t_gt: torch.Tensor) -> torch.Tensor:

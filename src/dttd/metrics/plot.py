@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 
 from dttd.metrics.functional import accuracy_curve, auc
 
-__all__ = ["plot_accuracy_curves"]
+__all__ = ["plot_accuracy_curves", "plot_learning_curve"]
 
 _LABELS = {"add": "ADD", "adds": "ADD-S", "add_s": "ADD(S)"}
 
@@ -91,3 +91,35 @@ def plot_accuracy_curves(
     else:
         ax.legend(loc="lower right", fontsize="small")
     return fig, ax
+
+
+def plot_learning_curve(rows: list[Mapping[str, float]]):
+    """Validation ADD / ADD-S AUC (left) and median rotation errors (right) against minutes.
+
+    ``rows``: :class:`dttd.lit.callbacks.LearningCurve` rows (``minutes`` plus ``val/...``
+    keys; NaN or missing values are skipped). Returns the figure (Agg canvas).
+    """
+    fig = Figure(figsize=(10, 3.8))
+    FigureCanvasAgg(fig)
+    left, right = fig.subplots(1, 2)
+    minutes = [float(r["minutes"]) for r in rows]
+
+    def series(ax, key, label, style):
+        pts = [(m, float(r[key])) for m, r in zip(minutes, rows) if key in r and r[key] == r[key]]
+        if pts:
+            ax.plot(*zip(*pts), style, label=label)
+
+    series(left, "val/add_auc", "ADD AUC", "o-")
+    series(left, "val/adds_auc", "ADD-S AUC", "s--")
+    series(left, "val/add_lt_2cm", "ADD < 2 cm (%)", "^:")
+    left.set(xlabel="training time (min)", ylabel="validation figure", ylim=(0, 100))
+    series(right, "val/rot_err_median", "plain", "o-")
+    series(right, "val/rot_err_sym_median", "appearance-symmetry-aware", "s--")
+    series(right, "val/rot_err_shape_median", "shape-symmetry-aware", "^:")
+    right.axhline(90.0, color="0.6", lw=0.8)
+    right.set(xlabel="training time (min)", ylabel="median rotation error (deg)", ylim=(0, 135))
+    for ax in (left, right):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("validation against wall-clock training time")
+    return fig

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 
+import numpy as np
 import torch
 from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
@@ -22,18 +23,25 @@ from dttd.metrics.functional import (
     adds,
     auc,
     median,
+    mssd,
+    mssd_recall,
     rate,
     rotation_error_deg,
+    rotation_error_sym_deg,
     translation_error,
 )
+from dttd.symmetry import ObjectInfo, object_diameter, symmetry_transforms
 
 __all__ = ["DISTANCES", "POSE_ERRORS", "PoseMetrics", "flatten_metrics"]
 
 # The three per-instance distances, in the order of the result keys.
 DISTANCES = ("add", "adds", "add_s")
-# Per-instance pose errors: rotation (degrees, geodesic) and translation (metres). Their medians
-# separate the two error sources that ADD mixes.
-POSE_ERRORS = ("rot_err", "trans_err")
+# Per-instance pose errors: rotation (degrees, geodesic: plain, minimal over the appearance
+# symmetries, minimal over the shape symmetries) and translation (metres). Their medians separate
+# the error sources that ADD mixes; the shape-aware one is what geometry alone can give.
+POSE_ERRORS = ("rot_err", "rot_err_sym", "rot_err_shape", "trans_err")
+# BOP's MSSD (metres, over the appearance symmetries) and the instance's object diameter.
+SURFACE_ERRORS = ("mssd", "diameter")
 
 
 def _threshold_key(threshold_m: float) -> str:
@@ -58,6 +66,9 @@ class PoseMetrics(Metric):
         model_points: ``{class index (0-based): (M_k, 3) points}``, the full evaluation point set of
             each class (object frame, metres); ``M_k`` may differ between classes.
         symmetric_classes: class indices whose ADD(S) is ADD-S.
+        object_info: ``{class index: ObjectInfo}`` (diameter, appearance and shape symmetries,
+            family; :mod:`dttd.symmetry`). Classes without one get no symmetry and the diameter of
+            their model points. Families give the ``per_family`` blocks.
         class_names: ``{class index: name}`` for the ``per_object`` keys (default: the index).
         thresholds: thresholds of the rate columns, metres (default 1 cm and 2 cm).
         strict: rates count ``d < threshold`` (True, the usual "< 2 cm") or ``d <= threshold``.
@@ -77,6 +88,7 @@ class PoseMetrics(Metric):
         model_points: Mapping[int, torch.Tensor],
         symmetric_classes: Sequence[int] = (),
         class_names: Mapping[int, str] | None = None,
+        object_info: Mapping[int, ObjectInfo] | None = None,
         thresholds: Sequence[float] = (0.01, 0.02),
         strict: bool = True,
         max_threshold: float = 0.1,
@@ -99,6 +111,21 @@ class PoseMetrics(Metric):
         if unknown:
             raise ValueError(f"symmetric_classes {sorted(unknown)} have no model points")
         self.symmetric_classes = sorted(set(map(int, symmetric_classes)))
+        infos = {int(k): v for k, v in (object_info or {}).items()}
+        self.families: dict[int, str] = {}
+        self.diameters: dict[int, float] = {}
+        for k in self.class_indices:
+            info = infos.get(k)
+            pts = getattr(self, f"_points_{k}")
+            self.diameters[k] = info.diameter if info else object_diameter(pts.numpy())
+            if info is not None and info.family:
+                self.families[k] = info.family
+            for kind in ("appearance", "shape"):
+                sym = getattr(info, kind) if info is not None else None
+                T = symmetry_transforms(sym) if sym is not None else np.eye(4)[None]
+                self.register_buffer(
+                    f"_{kind}_{k}", torch.as_tensor(T, dtype=torch.float64), persistent=False
+                )
         self.class_names = {k: str(k) for k in self.class_indices}
         self.class_names.update({int(k): str(v) for k, v in (class_names or {}).items()})
         self.thresholds = tuple(float(t) for t in thresholds)
@@ -106,7 +133,7 @@ class PoseMetrics(Metric):
         self.max_threshold = float(max_threshold)
         self.adds_backend = adds_backend
         self.chunk_size = chunk_size
-        for name in ("obj_id", *DISTANCES, *POSE_ERRORS, "depth_add"):
+        for name in ("obj_id", *DISTANCES, *POSE_ERRORS, *SURFACE_ERRORS, "depth_add"):
             self.add_state(name, default=[], dist_reduce_fx="cat")
         # Every state is float64 (obj_id too: exact for class indices), so that the empty tensor
         # torchmetrics substitutes for a rank without instances has the states' dtype.
@@ -117,6 +144,11 @@ class PoseMetrics(Metric):
         if class_index not in self.class_indices:
             raise KeyError(f"class {class_index} has no model points (known: {self.class_indices})")
         return getattr(self, f"_points_{class_index}")
+
+    def symmetries(self, class_index: int, kind: str = "appearance") -> torch.Tensor:
+        """``(K, 4, 4)`` float64 symmetry transforms of one class (``appearance`` or ``shape``),
+        identity first."""
+        return getattr(self, f"_{kind}_{class_index}")
 
     def update(
         self,
@@ -174,8 +206,12 @@ class PoseMetrics(Metric):
 
         distances = {
             name: torch.full((B,), math.inf, dtype=torch.float64, device=device)
-            for name in DISTANCES
+            for name in (*DISTANCES, *POSE_ERRORS, "mssd")
         }
+        diameter = torch.full((B,), math.nan, dtype=torch.float64, device=device)
+        for k in obj_id.unique().tolist():
+            if k in self.diameters:
+                diameter[obj_id == k] = self.diameters[k]
         for k in obj_id[ok].unique().tolist():
             idx = (ok & (obj_id == k)).nonzero().squeeze(1)
             pts = self.model_points(k)
@@ -185,22 +221,24 @@ class PoseMetrics(Metric):
             distances["add"][idx] = d_add
             distances["adds"][idx] = d_adds
             distances["add_s"][idx] = d_adds if k in self.symmetric_classes else d_add
-        for name, fn, pred, gt in (
-            ("rot_err", rotation_error_deg, R_pred, R_gt),
-            ("trans_err", translation_error, t_pred, t_gt),
-        ):
-            err = torch.full((B,), math.inf, dtype=torch.float64, device=device)
-            err[ok] = fn(pred[ok], gt[ok])
-            distances[name] = err
+            appearance, shape = self.symmetries(k, "appearance"), self.symmetries(k, "shape")
+            distances["mssd"][idx] = mssd(*args, appearance, chunk_size=self.chunk_size)
+            distances["rot_err_sym"][idx] = rotation_error_sym_deg(
+                R_pred[idx], R_gt[idx], appearance
+            )
+            distances["rot_err_shape"][idx] = rotation_error_sym_deg(R_pred[idx], R_gt[idx], shape)
+        distances["rot_err"][ok] = rotation_error_deg(R_pred[ok], R_gt[ok])
+        distances["trans_err"][ok] = translation_error(t_pred[ok], t_gt[ok])
+        distances["diameter"] = diameter
         self.obj_id.append(obj_id.to(torch.float64))
-        for name in (*DISTANCES, *POSE_ERRORS):
+        for name in (*DISTANCES, *POSE_ERRORS, *SURFACE_ERRORS):
             getattr(self, name).append(distances[name])
         self.depth_add.append(depth_add)
 
     def _states(self) -> dict[str, torch.Tensor]:
         """The accumulated per-instance tensors, concatenated (as seen after a sync)."""
         out = {}
-        for name in ("obj_id", *DISTANCES, *POSE_ERRORS, "depth_add"):
+        for name in ("obj_id", *DISTANCES, *POSE_ERRORS, *SURFACE_ERRORS, "depth_add"):
             value = getattr(self, name)
             if isinstance(value, list) and not value:
                 value = torch.zeros(0, dtype=torch.float64, device=self.device)
@@ -218,6 +256,7 @@ class PoseMetrics(Metric):
                 block[f"{name}_lt_{_threshold_key(thr)}"] = rate(states[name], thr, self.strict)
         for name in POSE_ERRORS:
             block[f"{name}_median"] = median(states[name])
+        block["mssd_ar"] = mssd_recall(states["mssd"], states["diameter"])
         block["count"] = int(states["obj_id"].numel())
         if with_depth:
             block["depth_add"] = _mean_sorted(states["depth_add"])
@@ -227,12 +266,16 @@ class PoseMetrics(Metric):
         """The nested result (docs/ARCHITECTURE.md).
 
         Returns:
-            ``{"all": block, "mean_of_objects": block, "per_object": {name: block}}``. A block has
-            ``add_auc, adds_auc, add_s_auc`` (0-100), ``{add,adds,add_s}_lt_{1cm,2cm}`` (percent),
-            ``rot_err_median`` (degrees) and ``trans_err_median`` (metres), failures counted as
-            infinite errors, ``count`` and ``depth_add`` (mean of the finite per-instance values,
-            metres, NaN if none). ``all`` pools every instance (one AUC over all of them); ``per_object`` has the
-            classes with at least one instance, in class order; ``mean_of_objects`` is the
+            ``{"all": block, "mean_of_objects": block, "per_object": {name: block},
+            "per_family": {family: block}}``. A block has ``add_auc, adds_auc, add_s_auc``
+            (0-100), ``{add,adds,add_s}_lt_{1cm,2cm}`` (percent), ``rot_err_median``,
+            ``rot_err_sym_median`` (appearance-symmetry-aware), ``rot_err_shape_median``
+            (shape-symmetry-aware; all degrees), ``trans_err_median`` (metres), ``mssd_ar`` (BOP's
+            AR_MSSD, 0-100), failures counted as infinite errors, ``count`` and ``depth_add``
+            (mean of the finite per-instance values, metres, NaN if none). ``all`` pools every
+            instance (one AUC over all of them); ``per_object`` has the classes with at least one
+            instance, in class order; ``per_family`` pools the instances of each object family
+            (classes with a family only; empty without families); ``mean_of_objects`` is the
             unweighted mean over those objects of their AUCs, rates and depth-ADD (objects without
             a finite depth-ADD left out of that mean), with ``count`` = instances and
             ``num_objects`` = objects averaged.
@@ -257,15 +300,28 @@ class PoseMetrics(Metric):
             else:
                 mean_of_objects[key] = sum(values) / len(values) if values else math.nan
         mean_of_objects["num_objects"] = len(per_object)
-        return {"all": pooled, "mean_of_objects": mean_of_objects, "per_object": per_object}
+        per_family = {}
+        for family in sorted(set(self.families.values())):
+            classes = [k for k, f in self.families.items() if f == family]
+            mask = torch.isin(
+                states["obj_id"], torch.tensor(classes, device=states["obj_id"].device)
+            )
+            if bool(mask.any()):
+                per_family[family] = self._block({n: v[mask] for n, v in states.items()})
+        return {
+            "all": pooled,
+            "mean_of_objects": mean_of_objects,
+            "per_object": per_object,
+            "per_family": per_family,
+        }
 
     def per_instance(self) -> dict[str, torch.Tensor]:
         """Per-instance values of every rank (synced under DDP), for scatter plots and CSVs.
 
         Returns:
-            ``obj_id`` (n,) int64, ``add, adds, add_s, trans_err, depth_add`` (n,) float64 metres
-            and ``rot_err`` (n,) degrees (inf for failures, NaN depth-ADD where unknown), in update
-            order, rank by rank.
+            ``obj_id`` (n,) int64, ``add, adds, add_s, trans_err, mssd, diameter, depth_add`` (n,)
+            float64 metres and ``rot_err, rot_err_sym, rot_err_shape`` (n,) degrees (inf for
+            failures, NaN depth-ADD where unknown), in update order, rank by rank.
         """
         with self.sync_context(should_sync=self._to_sync, should_unsync=True):
             return {name: value.clone() for name, value in self._states().items()}

@@ -13,10 +13,10 @@ from typing import Literal
 import torch
 from torch import nn
 
-from dttd.geometry import quaternion_to_matrix
+from dttd.geometry import matrix_to_quaternion, quaternion_to_matrix
 from dttd.models.fusion import ModalityFusion, PointwiseFusion
 from dttd.models.gff import GlobalFilter
-from dttd.models.heads import PoseHeads
+from dttd.models.heads import ClassHead, PoseHeads
 from dttd.models.point_encoder import PointAutoEncoder
 from dttd.models.rgb_encoder import RGBEncoder
 
@@ -52,13 +52,17 @@ CPU_PRESET = dict(
 
 
 def select_pose(out: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The prediction of each instance's most confident point.
+    """The prediction of each instance's most confident point (its ``rot`` matrix where the
+    output has one, else its quaternion).
 
     Returns ``R (B, 3, 3)``, ``t (B, 3)`` metres, ``conf (B,)``.
     """
     conf, best = out["conf"].max(dim=1)
-    quat = out["quat"].gather(1, best[:, None, None].expand(-1, 1, 4)).squeeze(1)
     t = out["trans"].gather(1, best[:, None, None].expand(-1, 1, 3)).squeeze(1)
+    if "rot" in out:
+        R = out["rot"].gather(1, best[:, None, None, None].expand(-1, 1, 3, 3)).squeeze(1)
+        return R, t, conf
+    quat = out["quat"].gather(1, best[:, None, None].expand(-1, 1, 4)).squeeze(1)
     return quaternion_to_matrix(quat), t, conf
 
 
@@ -86,6 +90,28 @@ class DTTDNet(nn.Module):
         materialising every (L, L) map plus a Bernoulli mask, about 10x slower at the CPU
         preset's sizes; the CPU preset therefore sets it to 0 (residual/FFN dropout stays).
     head_widths: hidden widths of the three heads (640, 256, 128).
+    rotation_repr: ``"quat"`` (the paper's quaternion) or ``"6d"`` (the continuous 6D form;
+        the output then also has ``rot``).
+    center_points: feed the geometry branch the points minus their per-axis median (the
+        translation head still adds its offsets to the raw points). Off in the paper; the
+        median, not the mean, so that background pixels in the mask (DTTD-Mobile's long depth
+        tail) do not move the centre.
+    coordinate_head: a fourth per-point, per-class head that predicts each point's position in
+        the object frame (``coords``; trained by ``PoseLoss(coord_weight=...)``, unused at
+        inference). Off in the paper: it gives every point a local, unambiguous target (which
+        side of the object it lies on), which a rotation loss alone does not.
+    symmetry_copies: 0 (the paper) or K > 0: a symmetry head. The rotation and translation
+        heads then predict the pose of one fixed copy of the ground truth among the object's K
+        shape-symmetric copies (the canonical one, closest to the camera axes: a target geometry
+        can learn), and a per-instance classifier on the crop's global colour feature and the
+        pooled point features says which copy that is (which the print tells). The outputs
+        ``rot``/``trans`` are the raw pose composed with the inverse of the classified copy;
+        ``rot_raw``/``trans_raw`` and ``sym_logits (B, K)`` are what the loss sees. The copies
+        are the ``symmetry_table`` buffer ``(num_classes, K, 4, 4)``, set from the data's shape
+        symmetries by :meth:`set_symmetries` and saved with the weights.
+    decoder_init_scale: initial gain of the decoder's final LayerNorm (1.0 as official: the
+        reconstruction starts with a spread of about 1 m against centimetre-sized objects, and
+        the Chamfer term dominates the first part of training; e.g. 0.03 starts it object-sized).
     """
 
     def __init__(
@@ -120,6 +146,11 @@ class DTTDNet(nn.Module):
         attention_dropout: float | None = None,
         gff_dropout: float = 0.0,
         head_widths: Sequence[int] = (640, 256, 128),
+        rotation_repr: str = "quat",
+        center_points: bool = False,
+        decoder_init_scale: float = 1.0,
+        coordinate_head: bool = False,
+        symmetry_copies: int = 0,
     ):
         super().__init__()
         if modality_layers < 0 or pointwise_layers < 0 or modality_layers + pointwise_layers == 0:
@@ -141,6 +172,10 @@ class DTTDNet(nn.Module):
             decoder_widths,
             decoder,
         )
+        if self.geometry.decoder is not None and decoder_init_scale != 1.0:
+            with torch.no_grad():
+                self.geometry.decoder.norm.weight.fill_(float(decoder_init_scale))
+        self.center_points = bool(center_points)
         # torch 2.13 corrupts the heap in the backward of a channels_last strided 1x1 conv with 4
         # input channels (ResNet base width 4), so tiny test networks keep the default layout.
         self._channels_last = rgb_base_width >= 8
@@ -171,7 +206,23 @@ class DTTDNet(nn.Module):
                 attention_dropout,
             )
             head_in += pointwise_d_model
-        self.heads = PoseHeads(head_in, num_classes, head_widths)
+        self.heads = PoseHeads(head_in, num_classes, head_widths, rotation_repr)
+        self.coordinate_head = (
+            ClassHead(head_in, num_classes, 3, head_widths) if coordinate_head else None
+        )
+        self.symmetry_copies = int(symmetry_copies)
+        self.symmetry_head = None
+        if self.symmetry_copies > 0:
+            if rotation_repr != "6d":
+                raise ValueError("symmetry_copies needs rotation_repr='6d' (matrix outputs)")
+            self.symmetry_head = ClassHead(
+                psp_channels + 2 * head_in, num_classes, self.symmetry_copies, head_widths
+            )
+            eye = torch.eye(4).expand(num_classes, self.symmetry_copies, 4, 4).clone()
+            self.register_buffer("symmetry_table", eye)
+            valid = torch.zeros(num_classes, self.symmetry_copies, dtype=torch.bool)
+            valid[:, 0] = True
+            self.register_buffer("symmetry_valid", valid)
 
     def forward(
         self,
@@ -191,7 +242,10 @@ class DTTDNet(nn.Module):
                 ``[rgb_1..rgb_N, geo_1..geo_N]``) and ``"pointwise" (B, N, N)``.
         Returns:
             ``quat (B, N, 4)`` unit (w,x,y,z), ``trans (B, N, 3)`` absolute (point + offset),
-            ``conf (B, N)``, ``recon (B, num_points, 3)`` (absent without a decoder); float32.
+            ``conf (B, N)``, ``recon (B, num_points, 3)`` (absent without a decoder), and with
+            ``rotation_repr="6d"`` ``rot (B, N, 3, 3)`` (what the loss and ``select_pose`` use;
+            ``quat`` is then derived from it, without gradient), with ``coordinate_head``
+            ``coords (B, N, 3)`` (object frame, metres); float32.
         """
         if points.ndim != 3 or points.shape[-1] != 3 or choose.shape != points.shape[:2]:
             raise ValueError(
@@ -199,8 +253,14 @@ class DTTDNet(nn.Module):
             )
         if self._channels_last:
             rgb = rgb.contiguous(memory_format=torch.channels_last)  # oneDNN's fast conv layout
-        rgb_feat = self.rgb(rgb, choose)
-        geo, recon = self.geometry(points)
+        if self.symmetry_head is not None:
+            rgb_feat, rgb_global = self.rgb(rgb, choose, with_global=True)
+        else:
+            rgb_feat = self.rgb(rgb, choose)
+        geo_in = (
+            points - points.median(dim=1, keepdim=True).values if self.center_points else points
+        )
+        geo, recon = self.geometry(geo_in)
         if self.gff is not None:
             geo = self.gff(geo)
         rgb_feat = rgb_feat.to(geo.dtype)
@@ -213,13 +273,54 @@ class DTTDNet(nn.Module):
             tokens = torch.cat([rgb_feat, geo.to(rgb_feat.dtype), *fused], dim=-1)
             glob, attention["pointwise"] = self.pointwise_fusion(tokens, return_attention)
             fused.append(glob)
-        quat, offset, conf = self.heads(torch.cat(fused, dim=-1), obj_id)
-        out = {"quat": quat, "trans": points + offset, "conf": conf}
+        features = torch.cat(fused, dim=-1)
+        rotation, offset, conf = self.heads(features, obj_id)
+        if rotation.ndim == 4:  # a matrix head: keep the matrices, quaternions for the contract
+            out = {"quat": matrix_to_quaternion(rotation.detach()), "rot": rotation}
+        else:
+            out = {"quat": rotation}
+        out.update(trans=points + offset, conf=conf)
+        if self.coordinate_head is not None:
+            out["coords"] = self.coordinate_head(features, obj_id).float()
+        if self.symmetry_head is not None:
+            pooled = torch.cat([rgb_global.to(features.dtype), features.mean(1), features.amax(1)],
+                               dim=-1)  # fmt: skip
+            logits = self.symmetry_head(pooled[:, None], obj_id)[:, 0].float()  # (B, K)
+            out.update(self._classify_copy(logits, out, obj_id))
         if recon is not None:
             out["recon"] = recon.float()
         if return_attention:
             out["attention"] = {k: v.float() for k, v in attention.items()}
         return out
+
+    def set_symmetries(self, table: torch.Tensor, counts: torch.Tensor) -> None:
+        """Fill the symmetry head's copies: ``table (num_classes, K', 4, 4)`` (identity first,
+        padding after ``counts (num_classes,)`` copies) with ``K' <= symmetry_copies``."""
+        if self.symmetry_head is None:
+            raise RuntimeError("set_symmetries needs a network built with symmetry_copies > 0")
+        C, K = table.shape[:2]
+        if C != self.num_classes or K > self.symmetry_copies:
+            raise ValueError(
+                f"symmetry table {tuple(table.shape)} does not fit {self.num_classes} classes x "
+                f"{self.symmetry_copies} copies: raise model.symmetry_copies to {K}"
+            )
+        with torch.no_grad():
+            self.symmetry_table.copy_(torch.eye(4).expand_as(self.symmetry_table))
+            self.symmetry_table[:, :K] = table.to(self.symmetry_table)
+            k = torch.arange(self.symmetry_copies, device=counts.device)
+            self.symmetry_valid.copy_(k[None] < counts[:, None].clamp_min(1))
+
+    def _classify_copy(self, logits: torch.Tensor, out: dict, obj_id: torch.Tensor) -> dict:
+        """The raw pose ``(R, t)`` matches the ground truth's copy ``(R_gt S_R, t_gt + R_gt S_t)``
+        of the classified ``S``, so the ground truth is ``(R S_R^T, t - R S_R^T S_t)``."""
+        logits = logits.masked_fill(~self.symmetry_valid[obj_id], -1e4)  # (B, K)
+        k = logits.argmax(dim=-1)  # (B,)
+        S = self.symmetry_table[obj_id, k][:, None]  # (B, 1, 4, 4), the same for every point
+        R_raw, t_raw = out["rot"], out["trans"]
+        R = R_raw @ S[..., :3, :3].transpose(-1, -2).to(R_raw.dtype)
+        t = t_raw - (R @ S[..., :3, 3:].to(R.dtype)).squeeze(-1)
+        return {"sym_logits": logits, "rot_raw": R_raw, "trans_raw": t_raw, "rot": R,
+                "trans": t, "quat": matrix_to_quaternion(R.detach())}  # fmt: skip
 
     select_pose = staticmethod(select_pose)
 

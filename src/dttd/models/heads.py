@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["ClassHead", "PoseHeads"]
+__all__ = ["ROTATION_REPRS", "ClassHead", "PoseHeads", "rotation_from_6d"]
 
 
 class ClassHead(nn.Module):
@@ -38,19 +38,54 @@ class ClassHead(nn.Module):
         return torch.baddbmm(bias[:, None, :].to(x.dtype), x, weight.transpose(1, 2).to(x.dtype))
 
 
+def rotation_from_6d(x: torch.Tensor) -> torch.Tensor:
+    """Zhou et al.'s continuous rotation representation: ``(..., 6)`` -> ``(..., 3, 3)``.
+
+    The two 3-vectors are orthonormalised (Gram-Schmidt) into the first two columns; the third
+    is their cross product.
+    """
+    a1, a2 = x[..., :3], x[..., 3:]
+    b1 = F.normalize(a1, dim=-1, eps=1e-8)
+    b2 = F.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1, eps=1e-8)
+    return torch.stack([b1, b2, torch.linalg.cross(b1, b2)], dim=-1)
+
+
+#: Rotation outputs per class: quaternion (w,x,y,z) or the continuous 6D form.
+ROTATION_REPRS = {"quat": 4, "6d": 6}
+
+
 class PoseHeads(nn.Module):
-    """Rotation (quaternion w,x,y,z), translation offset and confidence heads.
+    """Rotation, translation offset and confidence heads.
 
     ``features (B, N, in_dim)``, ``obj_id (B,)`` int64 ->
-    ``(quat (B, N, 4) unit, offset (B, N, 3) metres, conf (B, N) in (0, 1))``.
+    ``(rotation, offset (B, N, 3) metres, conf (B, N) in (0, 1))`` with ``rotation`` the unit
+    quaternion ``(B, N, 4)`` (w,x,y,z) for ``rotation_repr="quat"`` (the paper's) or the matrix
+    ``(B, N, 3, 3)`` for ``"6d"`` (:func:`rotation_from_6d`; the last layer's bias starts at the
+    identity, so every class starts from a valid rotation).
     """
 
-    def __init__(self, in_dim: int, num_classes: int, widths: Sequence[int] = (640, 256, 128)):
+    def __init__(
+        self,
+        in_dim: int,
+        num_classes: int,
+        widths: Sequence[int] = (640, 256, 128),
+        rotation_repr: str = "quat",
+    ):
         super().__init__()
-        self.conv_r = ClassHead(in_dim, num_classes, 4, widths)
+        if rotation_repr not in ROTATION_REPRS:
+            raise ValueError(
+                f"rotation_repr must be one of {list(ROTATION_REPRS)}, got {rotation_repr!r}"
+            )
+        self.rotation_repr = rotation_repr
+        self.conv_r = ClassHead(in_dim, num_classes, ROTATION_REPRS[rotation_repr], widths)
         self.conv_t = ClassHead(in_dim, num_classes, 3, widths)
         self.conv_c = ClassHead(in_dim, num_classes, 1, widths)
         self.num_classes = num_classes
+        if rotation_repr == "6d":
+            with torch.no_grad():
+                self.conv_r.out.bias.view(num_classes, 6).copy_(
+                    torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+                )
 
     def forward(self, features: torch.Tensor, obj_id: torch.Tensor):
         if obj_id.shape != features.shape[:1]:
@@ -59,7 +94,11 @@ class PoseHeads(nn.Module):
             )
         if obj_id.numel() and (int(obj_id.min()) < 0 or int(obj_id.max()) >= self.num_classes):
             raise ValueError(f"obj_id outside [0, {self.num_classes}): {obj_id.tolist()}")
-        quat = F.normalize(self.conv_r(features, obj_id).float(), dim=-1, eps=1e-12)
+        raw = self.conv_r(features, obj_id).float()
+        if self.rotation_repr == "6d":
+            rotation = rotation_from_6d(raw)
+        else:
+            rotation = F.normalize(raw, dim=-1, eps=1e-12)
         offset = self.conv_t(features, obj_id).float()
         conf = torch.sigmoid(self.conv_c(features, obj_id).float()).squeeze(-1)
-        return quat, offset, conf
+        return rotation, offset, conf

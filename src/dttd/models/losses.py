@@ -22,7 +22,15 @@ import torch
 
 from dttd.geometry import quaternion_to_matrix, transform_points
 
-__all__ = ["PoseLoss", "add_per_pose", "adds_per_pose", "chamfer_distance", "nearest_indices"]
+__all__ = [
+    "PoseLoss",
+    "add_per_pose",
+    "adds_per_pose",
+    "chamfer_distance",
+    "coordinate_loss",
+    "nearest_indices",
+    "nearest_symmetric_target",
+]
 
 CdlReference = Literal["cad", "cad_posed", "depth", "none"]
 _EPS_SQ = 1e-20  # floor of squared distances before sqrt: finite gradients at exact poses
@@ -42,13 +50,15 @@ def add_per_pose(
     """ADD of many candidate poses per instance.
 
     Args:
-        R, t: ``(B, N, 3, 3)``, ``(B, N, 3)`` candidate poses; R_gt, t_gt: ``(B, 3, 3)``, ``(B, 3)``.
+        R, t: ``(B, N, 3, 3)``, ``(B, N, 3)`` candidate poses; R_gt, t_gt: ``(B, 3, 3)``, ``(B, 3)``
+            (one ground truth per instance) or ``(B, N, 3, 3)``, ``(B, N, 3)`` (one per candidate,
+            e.g. the nearest symmetric copy of the ground truth).
         model_points: ``(B, M, 3)`` object-frame points, metres.
     Returns:
         ``(B, N)``: mean over the M points of ``||(R p + t) - (R_gt p + t_gt)||``, metres.
     """
-    D = R - R_gt[:, None]  # (B, N, 3, 3)
-    e = t - t_gt[:, None]  # (B, N, 3)
+    D = R - (R_gt[:, None] if R_gt.ndim == 3 else R_gt)  # (B, N, 3, 3)
+    e = t - (t_gt[:, None] if t_gt.ndim == 2 else t_gt)  # (B, N, 3)
     G = D.transpose(-1, -2) @ D  # (B, N, 3, 3): ||D p + e||^2 = p'Gp + 2 (D'e).p + e.e
     De = (D.transpose(-1, -2) @ e[..., None]).squeeze(-1)
     coef = torch.stack(
@@ -66,6 +76,74 @@ def add_per_pose(
     )
     sq = coef @ mono.transpose(1, 2)  # (B, N, M)
     return _sqrt(sq).mean(dim=-1)
+
+
+def nearest_symmetric_target(
+    R: torch.Tensor,
+    t: torch.Tensor,
+    R_gt: torch.Tensor,
+    t_gt: torch.Tensor,
+    model_points: torch.Tensor,
+    symmetries: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """For each candidate pose, the symmetric copy of the ground truth it is closest to.
+
+    The copies are ``(R_gt S_R, t_gt + R_gt S_t)`` for the transforms ``S`` of ``symmetries``;
+    "closest" is the mean squared ADD over the model points, which is closed-form in their mean
+    ``mu`` and second moment ``Sigma`` (``tr(D Sigma D^T) + 2 e.D mu + |e|^2`` with
+    ``D = R - R_k``, ``e = t - t_k``, expanded into three matmuls), so K copies cost O(K) per
+    candidate, not O(K M).
+    No gradient flows through the choice.
+
+    Args:
+        R, t: ``(B, N, 3, 3)``, ``(B, N, 3)`` candidate poses; R_gt, t_gt: ``(B, 3, 3)``, ``(B, 3)``.
+        model_points: ``(B, M, 3)`` object-frame points, metres.
+        symmetries: ``(B, K, 4, 4)`` each instance's transforms (metres; identity included,
+            padded with copies of it).
+    Returns:
+        ``(R_target (B, N, 3, 3), t_target (B, N, 3), index (B, N) int64)``: the copy of each
+        candidate and its index into ``symmetries``.
+    """
+    with torch.no_grad():
+        S = symmetries.to(R.dtype)
+        R_k = R_gt[:, None] @ S[..., :3, :3]  # (B, K, 3, 3)
+        t_k = t_gt[:, None] + (R_gt[:, None] @ S[..., :3, 3:]).squeeze(-1)  # (B, K, 3)
+        mu = model_points.mean(dim=1)  # (B, 3)
+        sigma = model_points.transpose(1, 2) @ model_points / model_points.shape[1]  # (B, 3, 3)
+        # Mean squared ADD to copy k, without the terms that do not depend on k (tr(R S R^T) is
+        # tr(Sigma) for every rotation): -2 <R_k Sigma, R> - 2 t.(R_k mu + t_k) - 2 (R mu).t_k
+        # + 2 t_k.(R_k mu) + |t_k|^2. Three small matmuls instead of (B, N, K, 3, 3) products.
+        A = (R_k @ sigma[:, None]).flatten(2)  # (B, K, 9)
+        b_k = (R_k @ mu[:, None, :, None]).squeeze(-1)  # (B, K, 3)
+        Rmu = (R @ mu[:, None, :, None]).squeeze(-1)  # (B, N, 3)
+        cost = -2 * R.flatten(2) @ A.transpose(1, 2)  # (B, N, K)
+        cost = cost - 2 * t @ (b_k + t_k).transpose(1, 2) - 2 * Rmu @ t_k.transpose(1, 2)
+        cost = cost + (2 * (t_k * b_k).sum(-1) + t_k.square().sum(-1))[:, None]
+        best = cost.argmin(dim=-1)  # (B, N)
+        b = torch.arange(R.shape[0], device=R.device)[:, None]
+        return R_k[b, best], t_k[b, best], best
+
+
+def canonical_symmetric_target(
+    R_gt: torch.Tensor, t_gt: torch.Tensor, symmetries: torch.Tensor, valid: torch.Tensor | None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The copy of the ground truth closest to the camera's axes: ``argmax_k tr(R_gt S_R,k)``.
+
+    A fixed rule of the ground truth alone (unlike :func:`nearest_symmetric_target`, which
+    depends on the prediction): the regression then has one target per instance, and which copy
+    that is can be told from the image (which side faces the camera), so a classifier can
+    learn it. ``R_gt (B, 3, 3)``, ``t_gt (B, 3)``, ``symmetries (B, K, 4, 4)``, ``valid (B, K)``
+    (padding excluded; None = all) -> ``(R (B, 3, 3), t (B, 3), index (B,))``.
+    """
+    with torch.no_grad():
+        S = symmetries.to(R_gt.dtype)
+        score = torch.einsum("bij,bkji->bk", R_gt, S[..., :3, :3])  # trace(R_gt S_k)
+        if valid is not None:
+            score = score.masked_fill(~valid, -torch.inf)
+        k = score.argmax(dim=-1)
+        b = torch.arange(R_gt.shape[0], device=R_gt.device)
+        Sk = S[b, k]
+        return R_gt @ Sk[:, :3, :3], t_gt + (R_gt @ Sk[:, :3, 3:]).squeeze(-1), k
 
 
 def nearest_indices(query: torch.Tensor, ref: torch.Tensor, chunk: int = 2**22) -> torch.Tensor:
@@ -115,8 +193,33 @@ def chamfer_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return d_ab + d_ba
 
 
+def coordinate_loss(
+    coords: torch.Tensor,
+    points: torch.Tensor,
+    R_gt: torch.Tensor,
+    t_gt: torch.Tensor,
+    model_points: torch.Tensor,
+    huber: float = 0.01,
+) -> torch.Tensor:
+    """Per-point object-coordinate regression (auxiliary; not in the paper).
+
+    Each observed point's target is the model point nearest to it once it is brought into the
+    object frame with the ground-truth pose (``R_gt^T (p - t_gt)``), so depth outliers (background
+    pixels inside the mask) get a target on the object, not behind it. Huber loss with threshold
+    ``huber`` metres divided by ``huber`` (so large errors count in metres), mean over the
+    coordinates, points and instances.
+
+    ``coords, points (B, N, 3)``, ``R_gt (B, 3, 3)``, ``t_gt (B, 3)``, ``model_points (B, M, 3)``
+    -> scalar, metres.
+    """
+    local = ((points - t_gt[:, None]) @ R_gt).detach()  # R^T (p - t), row-vector form
+    nn_idx = nearest_indices(local, model_points)
+    target = model_points.gather(1, nn_idx[..., None].expand(-1, -1, 3))
+    return torch.nn.functional.huber_loss(coords, target, delta=huber, reduction="mean") / huber
+
+
 class PoseLoss:
-    """``L = L_ADD + cdl_weight * L_CD``.
+    """``L = L_ADD + cdl_weight * L_CD`` (+ the auxiliary terms below, off by default).
 
     Args:
         w: weight of the confidence regulariser ``-w log c`` (0.015; the training schedule
@@ -126,25 +229,64 @@ class PoseLoss:
             in the object frame (the paper's choice), ``"cad_posed"`` = ``target``,
             ``"depth"`` = the observed ``points``, ``"none"`` = no Chamfer term (reported as 0;
             the decoder output, if any, is ignored).
+        coord_weight, coord_huber: weight and Huber threshold (metres) of the per-point
+            object-coordinate term (:func:`coordinate_loss`; needs ``out["coords"]``).
+        symmetry_weight: weight of the cross-entropy that teaches a symmetry head
+            (``out["sym_logits"]``) which copy of the ground truth each point's raw rotation
+            matches (the copy the ADD term was measured to); used whenever the output has
+            ``sym_logits``.
+        symmetry_target: which copy the ADD is measured to when symmetries are given:
+            ``"nearest"`` (to each point's prediction: the minimum) or ``"canonical"``.
     """
 
     def __init__(
-        self, w: float = 0.015, cdl_weight: float = 0.3, cdl_reference: CdlReference = "cad"
+        self,
+        w: float = 0.015,
+        cdl_weight: float = 0.3,
+        cdl_reference: CdlReference = "cad",
+        coord_weight: float = 0.0,
+        coord_huber: float = 0.01,
+        symmetry_weight: float = 0.02,
+        symmetry_target: str = "nearest",
     ):
         refs = ("cad", "cad_posed", "depth", "none")
         if cdl_reference not in refs:
             raise ValueError(f"cdl_reference must be one of {refs}, got {cdl_reference!r}")
+        if coord_weight < 0 or coord_huber <= 0:
+            raise ValueError(
+                f"need coord_weight >= 0 and coord_huber > 0: {coord_weight}, {coord_huber}"
+            )
         self.w, self.cdl_weight, self.cdl_reference = w, cdl_weight, cdl_reference
+        self.coord_weight, self.coord_huber = float(coord_weight), float(coord_huber)
+        self.symmetry_weight = float(symmetry_weight)
+        if symmetry_target not in ("nearest", "canonical"):
+            raise ValueError(
+                f"symmetry_target must be nearest or canonical, got {symmetry_target!r}"
+            )
+        self.symmetry_target = symmetry_target
 
     def __call__(
-        self, out: dict, batch: dict, symmetric: torch.Tensor | None = None, w: float | None = None
+        self,
+        out: dict,
+        batch: dict,
+        symmetric: torch.Tensor | None = None,
+        w: float | None = None,
+        symmetries: torch.Tensor | None = None,
+        symmetry_valid: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """Args:
-            out: DTTDNet output (``quat``, ``trans``, ``conf``, ``recon``).
+            out: network output (``quat`` or ``rot``, ``trans``, ``conf``, ``recon``).
             batch: needs ``model_points``, ``target``, ``R``, ``t`` (and ``points`` for
                 ``cdl_reference="depth"``).
             symmetric: ``(B,)`` bool, ADD-S for those instances (None = none symmetric).
             w: overrides the constructor's ``w``.
+            symmetries: ``(B, K, 4, 4)`` symmetry transforms per instance (identity included):
+                each point's ADD is then measured to the symmetric copy of the ground truth
+                nearest to its pose (the minimum over the set, as in ADD-S but exact), and
+                ``symmetric`` is ignored. The symmetry-aware warm-up passes the shape symmetries.
+                With ``symmetry_target="canonical"`` the copy is instead the one of
+                :func:`canonical_symmetric_target` (one per instance).
+            symmetry_valid: ``(B, K)`` bool, the real (not padding) entries of ``symmetries``.
         Returns:
             scalars ``loss``, ``add`` (L_ADD), ``chamfer`` (L_CD), ``dis`` (mean over the batch of
             the ADD(-S) of the most confident point, metres, detached).
@@ -154,9 +296,25 @@ class PoseLoss:
         conf = out["conf"].float()
         model_points, target = batch["model_points"].float(), batch["target"].float()
         R_gt, t_gt = batch["R"].float(), batch["t"].float()
-        R = quaternion_to_matrix(quat)
-        dis = add_per_pose(R, trans, R_gt, t_gt, model_points)  # (B, N)
-        if symmetric is not None and bool(symmetric.any()):
+        # A network with a symmetry head predicts its raw rotation up to a shape symmetry
+        # (``rot_raw``/``trans_raw``) and the copy apart; ``rot``/``trans`` are corrected.
+        if "rot_raw" in out:
+            R, trans = out["rot_raw"].float(), out["trans_raw"].float()
+        else:
+            R = out["rot"].float() if "rot" in out else quaternion_to_matrix(quat)
+        copy_index = None
+        if symmetries is not None and self.symmetry_target == "canonical":
+            R_gt, t_gt, k = canonical_symmetric_target(R_gt, t_gt, symmetries, symmetry_valid)
+            copy_index = k[:, None].expand(-1, R.shape[1])
+            dis = add_per_pose(R, trans, R_gt, t_gt, model_points)
+        elif symmetries is not None:
+            R_gt, t_gt, copy_index = nearest_symmetric_target(
+                R, trans, R_gt, t_gt, model_points, symmetries
+            )
+            dis = add_per_pose(R, trans, R_gt, t_gt, model_points)
+        else:
+            dis = add_per_pose(R, trans, R_gt, t_gt, model_points)  # (B, N)
+        if symmetries is None and symmetric is not None and bool(symmetric.any()):
             sym = symmetric.to(device=dis.device, dtype=torch.bool)
             dis_sym = adds_per_pose(R[sym], trans[sym], target[sym], model_points[sym])
             dis = dis.index_put((sym.nonzero().squeeze(1),), dis_sym)
@@ -172,9 +330,26 @@ class PoseLoss:
             ref = {"cad": model_points, "cad_posed": target}.get(self.cdl_reference)
             ref = batch["points"].float() if ref is None else ref
             chamfer = chamfer_distance(out["recon"].float(), ref).mean()
-        return {
-            "loss": add_loss + self.cdl_weight * chamfer,
-            "add": add_loss,
-            "chamfer": chamfer,
-            "dis": best_dis,
-        }
+        loss = add_loss + self.cdl_weight * chamfer
+        parts = {"add": add_loss, "chamfer": chamfer, "dis": best_dis}
+        if "sym_logits" in out:
+            if copy_index is None or self.symmetry_target != "canonical":
+                raise ValueError(
+                    "a network with a symmetry head needs the symmetries argument and "
+                    "symmetry_target='canonical' (one copy per instance)"
+                )
+            parts["symmetry"] = torch.nn.functional.cross_entropy(
+                out["sym_logits"].float(), copy_index[:, 0]
+            )
+            loss = loss + self.symmetry_weight * parts["symmetry"]
+        if self.coord_weight > 0:
+            if "coords" not in out:
+                raise ValueError(
+                    "coord_weight > 0 needs out['coords'] (model.coordinate_head=true)"
+                )
+            parts["coords"] = coordinate_loss(
+                out["coords"].float(), batch["points"].float(), batch["R"].float(),
+                batch["t"].float(), model_points, self.coord_huber,
+            )  # fmt: skip
+            loss = loss + self.coord_weight * parts["coords"]
+        return {"loss": loss, **parts}

@@ -267,8 +267,9 @@ class RGBEncoder(nn.Module):
         # official_255: x255 = 255 * x_unit + 254 * mean / std (same pixel, the other convention)
         self.register_buffer("_offset_255", (254 * mean / std).view(1, 3, 1, 1), persistent=False)
 
-    def _half_resolution(self, rgb: torch.Tensor) -> torch.Tensor:
-        """Everything up to the input of ``up_3``: ``(B, 3, S, S) -> (B, C, S/2, S/2)``."""
+    def _half_resolution(self, rgb: torch.Tensor, with_global: bool = False):
+        """Everything up to the input of ``up_3``: ``(B, 3, S, S) -> (B, C, S/2, S/2)`` (and,
+        with ``with_global``, the spatial mean of the PSP output, ``(B, psp_channels)``)."""
         S = rgb.shape[-1]
         if rgb.ndim != 4 or rgb.shape[1] != 3 or rgb.shape[-2] != S or S % 8:
             raise ValueError(
@@ -277,22 +278,27 @@ class RGBEncoder(nn.Module):
         if self.input_scale == "official_255":
             rgb = 255 * rgb + self._offset_255.to(rgb.dtype)
         x = self.psp(self.feats(rgb))
+        pooled = x.mean(dim=(2, 3)) if with_global else None
         x = F.dropout2d(x, self.dropout[0], self.training)
         x = F.dropout2d(self.up_1(x), self.dropout[1], self.training)
-        return F.dropout2d(self.up_2(x), self.dropout[2], self.training)
+        x = F.dropout2d(self.up_2(x), self.dropout[2], self.training)
+        return (x, pooled) if with_global else x
 
     def _finish(self, x: torch.Tensor) -> torch.Tensor:
         return x.log_softmax(dim=-1) if self.log_softmax else x
 
-    def forward(self, rgb: torch.Tensor, choose: torch.Tensor) -> torch.Tensor:
-        """``rgb (B,3,S,S)``, ``choose (B,N)`` flat pixel indices -> features ``(B, N, d_rgb)``."""
+    def forward(self, rgb: torch.Tensor, choose: torch.Tensor, with_global: bool = False):
+        """``rgb (B,3,S,S)``, ``choose (B,N)`` flat pixel indices -> features ``(B, N, d_rgb)``;
+        with ``with_global`` also the crop's global feature ``(B, psp_channels)`` (the spatial
+        mean of the pyramid-pooling output)."""
         S = rgb.shape[-1]
         if choose.ndim != 2 or choose.shape[0] != rgb.shape[0]:
             raise ValueError(f"choose must be (B, N), got {tuple(choose.shape)}")
-        half = self._half_resolution(rgb)
+        half, pooled = self._half_resolution(rgb, with_global=True)
         x = self.up_3.at_pixels(half, choose.clamp(0, S * S - 1))
         final = self.final[0]
-        return self._finish(F.linear(x, final.weight.flatten(1), final.bias))
+        out = self._finish(F.linear(x, final.weight.flatten(1), final.bias))
+        return (out, pooled) if with_global else out
 
     def forward_dense(self, rgb: torch.Tensor) -> torch.Tensor:
         """The full per-pixel map ``(B, d_rgb, S, S)`` (reference path; visualisation)."""

@@ -41,6 +41,13 @@ __all__ = [
     "write_table_files",
 ]
 
+#: Measured columns beyond the paper's (the paper publishes none of them): the rotation error
+#: that forgives the objects' appearance symmetries, and BOP's AR_MSSD.
+EXTRA_METRICS: tuple[tuple[str, str, int], ...] = (
+    ("rot_err_sym_median", "R err sym. median (deg)", 1),
+    ("mssd_ar", "AR MSSD", 2),
+)
+
 #: Worst state first: the state a row shows when none of its seeds finished.
 _STATE_ORDER = ("failed", "incomplete", "missing")
 
@@ -310,6 +317,7 @@ def _headers_and_cells(table: Table, pm: str = " ± ") -> tuple[list[str], list[
         headers.append(name)
         if table.has_published:
             headers.append(f"{name} (published)")
+    headers += [name for _, name, _ in EXTRA_METRICS]
     if table.show_depth_add:
         headers.append("depth-ADD (m)")
     headers.append("seeds")
@@ -321,6 +329,7 @@ def _headers_and_cells(table: Table, pm: str = " ± ") -> tuple[list[str], list[
             cells.append(_measured_cell(row, key, pm=pm))
             if table.has_published:
                 cells.append(_published_cell(row, key))
+        cells += [_measured_cell(row, key, digits, pm=pm) for key, _, digits in EXTRA_METRICS]
         if table.show_depth_add:
             cells.append(_measured_cell(row, "depth_add", digits=4, pm=pm))
         cells.append(row.status_text())
@@ -360,7 +369,9 @@ def to_markdown(table: Table) -> str:
     headers, body = _headers_and_cells(table)
     notes = [
         "AUC: ADD / ADD-S area under the accuracy-threshold curve up to 0.1 m (x100), "
-        "all test instances pooled; <1cm: percent of instances.",
+        "all test instances pooled; <1cm: percent of instances. R err sym.: median rotation "
+        "error, minimal over each object's appearance symmetries; AR MSSD: BOP's average recall "
+        "of the maximum symmetry-aware surface distance (thresholds 5-50 % of the diameter).",
         _published_note(table.has_published),
         *table.provenance,
     ]
@@ -414,6 +425,8 @@ def to_csv(table: Table) -> str:
         fields += [f"{key}_mean", f"{key}_std"]
         if table.has_published:
             fields.append(f"{key}_published")
+    for key, _, _ in EXTRA_METRICS:
+        fields += [f"{key}_mean", f"{key}_std"]
     fields += ["depth_add_mean", "depth_add_std", "status", "provenance"]
     writer = csv.DictWriter(out, fieldnames=fields, lineterminator="\n")
     writer.writeheader()
@@ -428,11 +441,12 @@ def to_csv(table: Table) -> str:
             "status": row.status_text(),
             "provenance": " ".join(table.provenance),
         }
-        for key, _ in (*METRICS, ("depth_add", "")):
+        extra = [(key, name) for key, name, _ in EXTRA_METRICS]
+        for key, _ in (*METRICS, *extra, ("depth_add", "")):
             mean, std = row.stat(key)
             line[f"{key}_mean"] = "" if mean is None else f"{mean:.6g}"
             line[f"{key}_std"] = "" if std is None else f"{std:.6g}"
-            if table.has_published and key != "depth_add":
+            if table.has_published and key in dict(METRICS):
                 published = (row.published or {}).get(key)
                 line[f"{key}_published"] = "" if published is None else published
         writer.writerow(line)

@@ -30,13 +30,14 @@ from dttd.data.dttd_mobile import (
     frame_is_complete,
     frame_paths,
     write_frame,
+    write_models_info_file,
     write_object_points,
     write_objectids,
     write_split,
 )
 
 from .lidar_noise import LidarNoiseConfig, apply_lidar_noise
-from .objects import OBJECTS, TEXTURE_STYLES, build_object_mesh, sample_cad_points
+from .objects import OBJECTS, TEXTURE_STYLES, build_object_mesh, object_info, sample_cad_points
 from .render import (
     IPHONE_FOCAL_RATIO,
     RESTING_POSES,
@@ -77,6 +78,7 @@ class SyntheticConfig:
     table_probability: float = 0.6  # otherwise objects float in front of the room's walls
     resting_pose: str = "any_face"  # on tables: "any_face" down or "upright" (RESTING_POSES)
     texture_style: str = "repeating"  # object prints: "repeating" or "distinct" (TEXTURE_STYLES)
+    camera_roll_deg: float = 0.0  # tabletop frames: camera rolled by up to this (uniform +-)
     focal_ratio: float = IPHONE_FOCAL_RATIO  # fx = fy = focal_ratio * width
     image_noise_std: float = 3.0  # RGB sensor noise, 0..255 scale
     blur_probability: float = 0.3
@@ -104,6 +106,8 @@ class SyntheticConfig:
         if self.resting_pose not in RESTING_POSES:
             raise ValueError(f"resting_pose must be one of {list(RESTING_POSES)}, got "
                              f"{self.resting_pose!r}")  # fmt: skip
+        if not 0.0 <= self.camera_roll_deg <= 180.0:
+            raise ValueError(f"camera_roll_deg must be in [0, 180], got {self.camera_roll_deg}")
         if not 0.0 <= self.table_probability <= 1.0:
             raise ValueError(f"table_probability must be in [0, 1], got {self.table_probability}")
         if min(self.width, self.height) < 8:
@@ -155,7 +159,7 @@ def generate_frame(root: str | os.PathLike, cfg: SyntheticConfig, split: str, in
     size = (cfg.width, cfg.height)
     K = camera_intrinsics(cfg.width, cfg.height, cfg.focal_ratio)
     scene = sample_scene(rng, K, size, list(cfg.object_ids), cfg.objects_per_frame,
-                         cfg.table_probability, cfg.resting_pose)  # fmt: skip
+                         cfg.table_probability, cfg.resting_pose, cfg.camera_roll_deg)  # fmt: skip
     r = render_scene(scene, K, size, rng, cfg.image_noise_std, cfg.blur_probability,
                      cfg.texture_style)  # fmt: skip
     noisy = apply_lidar_noise(r.depth, cfg.lidar, rng, albedo=r.albedo,
@@ -174,13 +178,17 @@ def generate_frame(root: str | os.PathLike, cfg: SyntheticConfig, split: str, in
 
 
 def _write_objects(root: Path, cfg: SyntheticConfig) -> None:
+    points = {}
     for obj_id in cfg.object_ids:
         name = OBJECTS[obj_id].name
-        write_object_points(root, name, sample_cad_points(obj_id, cfg.num_cad_points))
+        points[obj_id] = sample_cad_points(obj_id, cfg.num_cad_points)
+        write_object_points(root, name, points[obj_id])
         mesh_path = root / "objects" / name / "textured.ply"
         tmp = mesh_path.with_name("textured.tmp.ply")
         build_object_mesh(obj_id, cfg.texture_style).export(tmp)
         os.replace(tmp, mesh_path)
+    infos = {i: object_info(i, cfg.texture_style) for i in cfg.object_ids}
+    write_models_info_file(root, infos, points)
     write_objectids(root, {i: OBJECTS[i].name for i in cfg.object_ids})
 
 

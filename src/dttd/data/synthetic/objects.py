@@ -15,13 +15,18 @@ from functools import cache
 import numpy as np
 import trimesh
 
+from dttd.symmetry import ContinuousSymmetry, ObjectInfo, Symmetries, object_diameter
+
 __all__ = [
     "OBJECTS",
     "TEXTURE_STYLES",
     "ObjectSpec",
+    "appearance_symmetries",
     "build_object_mesh",
     "object_family",
+    "object_info",
     "sample_cad_points",
+    "shape_symmetries",
 ]
 
 MAX_EDGE_M = 0.01  # subdivide faces to this edge length so face colours can draw patterns
@@ -242,3 +247,72 @@ def sample_cad_points(obj_id: int, count: int = 2600, seed: int = 0) -> np.ndarr
     """``(count, 3)`` float64 points sampled uniformly on the object's surface (object frame, m)."""
     pts, _ = trimesh.sample.sample_surface(build_object_mesh(obj_id), count, seed=seed + obj_id)
     return np.asarray(pts, dtype=np.float64)
+
+
+# --------------------------------------------------------------------------------------------
+# Symmetries (dttd.symmetry). Objects are centred on their bounding box, and every symmetry axis
+# of these shapes passes through that centre, so no offsets are needed.
+
+_HALF_TURN = {axis: np.diag(d) for axis, d in (("x", [1, -1, -1]), ("y", [-1, 1, -1]),
+                                                ("z", [-1, -1, 1]))}  # fmt: skip
+_REVOLUTION_Z = ContinuousSymmetry((0.0, 0.0, 1.0))
+
+
+def _turn_z(n: int) -> np.ndarray:
+    a = 2 * np.pi / n
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+
+
+def shape_symmetries(obj_id: int) -> Symmetries:
+    """What the geometry alone cannot tell apart. Boxes: the three half turns. Cans: revolution
+    about z and the half turn that swaps lid and bottom. Markers: the same (the cap is 0.9 mm
+    wider than the barrel, far below any depth noise). Apple: the same (only the small dimple at
+    the stem differs). Tea bottle, pear: revolution about z. Mustard (a flattened bottle): the
+    half turn about z. ``tests/data/test_synthetic_symmetries.py`` checks each against the mesh."""
+    shape = OBJECTS[obj_id].shape
+    if shape == "box":
+        return Symmetries.of([_HALF_TURN["x"], _HALF_TURN["y"], _HALF_TURN["z"]])
+    if shape in ("cylinder", "marker", "apple"):
+        return Symmetries.of([_HALF_TURN["x"]], [_REVOLUTION_Z])
+    if shape == "mustard":
+        return Symmetries.of([_HALF_TURN["z"]])
+    return Symmetries.of([], [_REVOLUTION_Z])  # bottle, pear
+
+
+#: Share of the surface that may change colour under an appearance symmetry: speckles, seams and
+#: fine print on less than this much of the surface do not tell orientations apart.
+APPEARANCE_TOLERANCE = 0.07
+
+
+def appearance_symmetries(obj_id: int, texture_style: str = "repeating") -> Symmetries:
+    """What no image can tell apart: the shape symmetries under which the print keeps its
+    colour (within 40/255 per channel) on all but :data:`APPEARANCE_TOLERANCE` of the surface
+    (``tests/data/test_synthetic_symmetries.py`` checks every one against the mesh colours).
+
+    Both styles: the pear's revolution (its blush is faint; only speckles change). ``"repeating"``
+    prints add the cans' third of a turn about z (their marks repeat three times) and the
+    bottles' half turn about z (the print repeats twice). Boxes have none in either style: the
+    pseudo-text tells their two large faces apart on 9-20 % of the surface.
+    """
+    if texture_style not in TEXTURE_STYLES:
+        raise ValueError(f"texture_style must be one of {TEXTURE_STYLES}, got {texture_style!r}")
+    spec = OBJECTS[obj_id]
+    if spec.shape == "pear":
+        return Symmetries.of([], [_REVOLUTION_Z])
+    if texture_style == "distinct":
+        return Symmetries()
+    if spec.family == "bottle":
+        return Symmetries.of([_HALF_TURN["z"]])
+    if spec.family == "can":
+        return Symmetries.of([_turn_z(3)])
+    return Symmetries()
+
+
+def object_info(obj_id: int, texture_style: str = "repeating") -> ObjectInfo:
+    """Diameter (of the mesh), both symmetry sets and the shape family of ``obj_id``."""
+    return ObjectInfo(
+        diameter=object_diameter(build_object_mesh(obj_id).vertices),
+        appearance=appearance_symmetries(obj_id, texture_style),
+        shape=shape_symmetries(obj_id),
+        family=OBJECTS[obj_id].family,
+    )

@@ -171,8 +171,11 @@ def _resting_rotation(rng: np.random.Generator, obj_id: int, resting_pose: str =
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ base
 
 
-def _sample_table_scene(rng, ids, K, size, resting_pose="any_face") -> tuple[dict, list]:
-    """Objects resting on a table top (world z = 0), camera above it looking down."""
+def _sample_table_scene(
+    rng, ids, K, size, resting_pose="any_face", camera_roll_deg: float = 0.0
+) -> tuple[dict, list]:
+    """Objects resting on a table top (world z = 0), camera above it looking down, rolled about
+    its optical axis by up to ``camera_roll_deg`` (a hand-held phone is rarely level)."""
     placed: list[tuple[np.ndarray, float]] = []
     world_poses = {}
     for obj_id in ids:
@@ -194,6 +197,11 @@ def _sample_table_scene(rng, ids, K, size, resting_pose="any_face") -> tuple[dic
     eye = target + dist * np.array([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim),
                                     np.sin(elev)])  # fmt: skip
     T_cw = _look_at(eye, target)
+    if camera_roll_deg > 0:  # drawn only when asked: roll-free datasets keep their bytes
+        a = np.deg2rad(rng.uniform(-camera_roll_deg, camera_roll_deg))
+        roll = np.array([[np.cos(a), -np.sin(a), 0, 0], [np.sin(a), np.cos(a), 0, 0],
+                         [0, 0, 1, 0], [0, 0, 0, 1]])  # fmt: skip
+        T_cw = roll @ T_cw
     poses = {i: T_cw @ T for i, T in world_poses.items()}
     table_half = rng.uniform([0.35, 0.3], [0.8, 0.6])
     colors, pattern, scale = _random_material(rng, (40, 220))
@@ -239,16 +247,18 @@ def sample_scene(
     objects_per_frame: tuple[int, int],
     table_probability: float = 0.6,
     resting_pose: str = "any_face",
+    camera_roll_deg: float = 0.0,
 ) -> Scene:
     """Random scene: ``objects_per_frame`` (min, max) distinct objects from ``object_ids``, on a
     table (probability ``table_probability``, resting as ``resting_pose`` says, see
-    :data:`RESTING_POSES`) or floating before the room's walls, random light."""
+    :data:`RESTING_POSES`, the camera rolled by up to ``camera_roll_deg``) or floating before
+    the room's walls, random light."""
     if resting_pose not in RESTING_POSES:
         raise ValueError(f"resting_pose must be one of {RESTING_POSES}, got {resting_pose!r}")
     n = int(rng.integers(objects_per_frame[0], objects_per_frame[1] + 1))
     ids = [int(i) for i in rng.choice(object_ids, size=min(n, len(object_ids)), replace=False)]
     if rng.random() < table_probability:
-        poses, backgrounds = _sample_table_scene(rng, ids, K, size, resting_pose)
+        poses, backgrounds = _sample_table_scene(rng, ids, K, size, resting_pose, camera_roll_deg)
     else:
         poses, backgrounds = _sample_free_scene(rng, ids, K, size)
     light = rng.normal(size=3) + np.array([0.0, -1.0, -1.5])  # mostly from above/behind camera
