@@ -2,8 +2,8 @@
 # CPU scale preset (the DEFAULT): the paper's structure (every variant, GFF, every CDL
 # reference) at reduced widths and point counts, sized so the main job (`make train`) trains and
 # tests on a 2-core laptop in about 15 minutes. Figures are therefore not the paper's.
-# The main job's variant is m2p1: on 2 cores it sees ~2.5x more samples in the time budget than
-# m8p4 (110 vs 45 samples/s per training step, benchmarks/bench_model.py sizes). Any variant runs
+# The main job's variant is m2p1: on 2 cores it sees about 2.5x more samples in the time budget
+# than m8p4 (benchmarks/bench_model.py measures both). Any variant runs
 # at this preset with `model=...` on the command line, which takes precedence over this default.
 defaults:
   - override /model: m2p1
@@ -28,13 +28,18 @@ model:
   pointwise_ffn: 64
   head_widths: [64, 32, 32]
   # CPU SDPA has no fused kernel with attention dropout: with it, each layer materialises its
-  # (2N, 2N) maps and a Bernoulli mask (1.6x slower step at m8p4). Residual/FFN dropout stays.
+  # (2N, 2N) maps and a Bernoulli mask. At these widths the Bernoulli masks of the other
+  # dropouts are also a sizeable share of a step, and 8 epochs do not overfit: all off.
   attention_dropout: 0.0
+  dropout: 0.0
+  rgb_dropout: [0.0, 0.0, 0.0]
+  # The rotation recipe (README, "What the main job learns"; tools/rotation_recipe.py ablates
+  # each lever). The paper preset keeps the paper's settings.
+  rotation_repr: 6d          # continuous 6D rotation instead of the quaternion
+  center_points: true        # the geometry branch sees the points minus their median
+  decoder_init_scale: 0.03   # the reconstruction starts object-sized: no Chamfer-dominated start
+  symmetry_copies: 72        # symmetry head: pose up to the shape symmetries + which copy
 
-# Measured on the 2-core development machine (fp32; bf16 autocast was 5x slower there, as on
-# most CPUs without native bf16): m2p1 trains at ~2.4 steps/s of 32 instances (~76 samples/s,
-# data loading included), so the main job sees ~8 epochs of the default synthetic data (7.0k
-# instances) in ~12 minutes.
 data:
   num_points: 128
   crop_size: 48
@@ -42,16 +47,22 @@ data:
   batch_size: 32
   eval_batch_size: 64
   num_workers: 1
-  # Decode every crop once into RAM (~tens of MB here): the worker then only samples and
-  # augments, and leaves the second core to training. Measured on the main job: 76-85 s per
-  # epoch against ~125 s without (same figures; training is deterministic).
+  # Decode every crop once into RAM (tens of MB here): the worker then only samples and
+  # augments, and leaves the second core to training (same figures; training is deterministic).
   cache_crops: preload
+
+loss:
+  symmetry_target: canonical  # the regression target is one fixed copy (the symmetry head's)
+  symmetry_weight: 0.01
 
 optim:
   lr: 1.0e-3
   min_lr: 1.0e-5
   warmup_epochs: 0.2
-  decay_margin: 0.02
+  # The DenseFusion-style decay (x0.3 on lr and w once validation ADD falls below the margin)
+  # fired after 2-3 epochs on this data and then all but stopped learning: off (a margin no run
+  # reaches); the cosine schedule decays the rate instead.
+  decay_margin: 1.0e-6
 
 trainer:
   max_epochs: 8

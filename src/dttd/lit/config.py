@@ -101,6 +101,7 @@ class NetConfig:
     decoder_init_scale: float = 1.0  # decoder LayerNorm gain at init (official 1.0)
     coordinate_head: bool = False  # per-point object coordinates for loss.coord_weight
     symmetry_copies: int = 0  # >0: symmetry head over this many shape-symmetric copies
+    copy_cnn_width: int = 0  # >0: the symmetry head also sees a small CNN of the crop
 
 
 @dataclass

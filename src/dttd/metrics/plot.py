@@ -116,7 +116,8 @@ def plot_learning_curve(rows: list[Mapping[str, float]]):
     series(right, "val/rot_err_median", "plain", "o-")
     series(right, "val/rot_err_sym_median", "appearance-symmetry-aware", "s--")
     series(right, "val/rot_err_shape_median", "shape-symmetry-aware", "^:")
-    right.axhline(90.0, color="0.6", lw=0.8)
+    # 15 deg: the main job's target for the appearance-symmetry-aware median.
+    right.axhline(15.0, color="0.6", lw=0.8, ls="--", label="15 deg")
     right.set(xlabel="training time (min)", ylabel="median rotation error (deg)", ylim=(0, 135))
     for ax in (left, right):
         ax.grid(alpha=0.3)

@@ -16,7 +16,7 @@ from torch import nn
 from dttd.geometry import matrix_to_quaternion, quaternion_to_matrix
 from dttd.models.fusion import ModalityFusion, PointwiseFusion
 from dttd.models.gff import GlobalFilter
-from dttd.models.heads import ClassHead, PoseHeads
+from dttd.models.heads import ClassHead, CropCNN, PoseHeads
 from dttd.models.point_encoder import PointAutoEncoder
 from dttd.models.rgb_encoder import RGBEncoder
 
@@ -103,12 +103,15 @@ class DTTDNet(nn.Module):
     symmetry_copies: 0 (the paper) or K > 0: a symmetry head. The rotation and translation
         heads then predict the pose of one fixed copy of the ground truth among the object's K
         shape-symmetric copies (the canonical one, closest to the camera axes: a target geometry
-        can learn), and a per-instance classifier on the crop's global colour feature and the
-        pooled point features says which copy that is (which the print tells). The outputs
+        can learn), and a per-instance classifier on the crop's colour features pooled per
+        quadrant and the pooled point features says which copy that is (which the print tells). The outputs
         ``rot``/``trans`` are the raw pose composed with the inverse of the classified copy;
         ``rot_raw``/``trans_raw`` and ``sym_logits (B, K)`` are what the loss sees. The copies
         are the ``symmetry_table`` buffer ``(num_classes, K, 4, 4)``, set from the data's shape
         symmetries by :meth:`set_symmetries` and saved with the weights.
+    copy_cnn_width: with a symmetry head, > 0 adds a small plain CNN on the colour crop
+        (:class:`~dttd.models.heads.CropCNN`, widths ``w..4w``) to the copy classifier's input;
+        0 (default): the classifier sees only the pose network's own features.
     decoder_init_scale: initial gain of the decoder's final LayerNorm (1.0 as official: the
         reconstruction starts with a spread of about 1 m against centimetre-sized objects, and
         the Chamfer term dominates the first part of training; e.g. 0.03 starts it object-sized).
@@ -151,6 +154,7 @@ class DTTDNet(nn.Module):
         decoder_init_scale: float = 1.0,
         coordinate_head: bool = False,
         symmetry_copies: int = 0,
+        copy_cnn_width: int = 0,
     ):
         super().__init__()
         if modality_layers < 0 or pointwise_layers < 0 or modality_layers + pointwise_layers == 0:
@@ -211,13 +215,16 @@ class DTTDNet(nn.Module):
             ClassHead(head_in, num_classes, 3, head_widths) if coordinate_head else None
         )
         self.symmetry_copies = int(symmetry_copies)
-        self.symmetry_head = None
+        self.symmetry_head, self.copy_cnn = None, None
         if self.symmetry_copies > 0:
             if rotation_repr != "6d":
                 raise ValueError("symmetry_copies needs rotation_repr='6d' (matrix outputs)")
+            self.copy_cnn = CropCNN(copy_cnn_width) if copy_cnn_width > 0 else None
+            extra = self.copy_cnn.out_dim if self.copy_cnn is not None else 0
             self.symmetry_head = ClassHead(
-                psp_channels + 2 * head_in, num_classes, self.symmetry_copies, head_widths
-            )
+                4 * psp_channels + 2 * head_in + extra, num_classes, self.symmetry_copies,
+                head_widths,
+            )  # fmt: skip
             eye = torch.eye(4).expand(num_classes, self.symmetry_copies, 4, 4).clone()
             self.register_buffer("symmetry_table", eye)
             valid = torch.zeros(num_classes, self.symmetry_copies, dtype=torch.bool)
@@ -283,8 +290,10 @@ class DTTDNet(nn.Module):
         if self.coordinate_head is not None:
             out["coords"] = self.coordinate_head(features, obj_id).float()
         if self.symmetry_head is not None:
-            pooled = torch.cat([rgb_global.to(features.dtype), features.mean(1), features.amax(1)],
-                               dim=-1)  # fmt: skip
+            parts = [rgb_global.to(features.dtype), features.mean(1), features.amax(1)]
+            if self.copy_cnn is not None:
+                parts.append(self.copy_cnn(rgb).to(features.dtype))
+            pooled = torch.cat(parts, dim=-1)
             logits = self.symmetry_head(pooled[:, None], obj_id)[:, 0].float()  # (B, K)
             out.update(self._classify_copy(logits, out, obj_id))
         if recon is not None:

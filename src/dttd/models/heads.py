@@ -38,6 +38,33 @@ class ClassHead(nn.Module):
         return torch.baddbmm(bias[:, None, :].to(x.dtype), x, weight.transpose(1, 2).to(x.dtype))
 
 
+class CropCNN(nn.Module):
+    """A small plain CNN on the colour crop, for the symmetry head's copy classifier.
+
+    Four 3x3 conv + BatchNorm + ReLU stages (widths ``w, 2w, 4w, 4w``, 2x2 max-pooling between
+    them), then the mean over each quadrant: ``(B, 3, S, S) -> (B, 16 w)``. The quadrants keep
+    which part of the print lies where, which tells front from back; a pose network's colour
+    branch is trained for per-pixel features and, at CPU widths, did not learn it
+    (``tools/rotation_recipe.py``).
+    """
+
+    def __init__(self, width: int = 16):
+        super().__init__()
+        w = int(width)
+        if w <= 0:
+            raise ValueError(f"CropCNN width must be positive, got {width}")
+        layers: list[nn.Module] = []
+        for i, (a, b) in enumerate(itertools.pairwise([3, w, 2 * w, 4 * w, 4 * w])):
+            layers += [nn.Conv2d(a, b, 3, padding=1, bias=False), nn.BatchNorm2d(b), nn.ReLU()]
+            if i < 3:
+                layers.append(nn.MaxPool2d(2))
+        self.body = nn.Sequential(*layers)
+        self.out_dim = 16 * w
+
+    def forward(self, rgb: torch.Tensor) -> torch.Tensor:
+        return F.adaptive_avg_pool2d(self.body(rgb), 2).flatten(1)
+
+
 def rotation_from_6d(x: torch.Tensor) -> torch.Tensor:
     """Zhou et al.'s continuous rotation representation: ``(..., 6)`` -> ``(..., 3, 3)``.
 

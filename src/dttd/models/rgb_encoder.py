@@ -269,7 +269,8 @@ class RGBEncoder(nn.Module):
 
     def _half_resolution(self, rgb: torch.Tensor, with_global: bool = False):
         """Everything up to the input of ``up_3``: ``(B, 3, S, S) -> (B, C, S/2, S/2)`` (and,
-        with ``with_global``, the spatial mean of the PSP output, ``(B, psp_channels)``)."""
+        with ``with_global``, the PSP output averaged over the crop's four quadrants,
+        ``(B, 4 * psp_channels)``: a global mean would lose which part of the print is where)."""
         S = rgb.shape[-1]
         if rgb.ndim != 4 or rgb.shape[1] != 3 or rgb.shape[-2] != S or S % 8:
             raise ValueError(
@@ -278,7 +279,7 @@ class RGBEncoder(nn.Module):
         if self.input_scale == "official_255":
             rgb = 255 * rgb + self._offset_255.to(rgb.dtype)
         x = self.psp(self.feats(rgb))
-        pooled = x.mean(dim=(2, 3)) if with_global else None
+        pooled = F.adaptive_avg_pool2d(x, 2).flatten(1) if with_global else None
         x = F.dropout2d(x, self.dropout[0], self.training)
         x = F.dropout2d(self.up_1(x), self.dropout[1], self.training)
         x = F.dropout2d(self.up_2(x), self.dropout[2], self.training)
@@ -289,12 +290,13 @@ class RGBEncoder(nn.Module):
 
     def forward(self, rgb: torch.Tensor, choose: torch.Tensor, with_global: bool = False):
         """``rgb (B,3,S,S)``, ``choose (B,N)`` flat pixel indices -> features ``(B, N, d_rgb)``;
-        with ``with_global`` also the crop's global feature ``(B, psp_channels)`` (the spatial
-        mean of the pyramid-pooling output)."""
+        with ``with_global`` also the crop's global feature ``(B, 4 * psp_channels)`` (the
+        pyramid-pooling output averaged over the four quadrants)."""
         S = rgb.shape[-1]
         if choose.ndim != 2 or choose.shape[0] != rgb.shape[0]:
             raise ValueError(f"choose must be (B, N), got {tuple(choose.shape)}")
-        half, pooled = self._half_resolution(rgb, with_global=True)
+        half = self._half_resolution(rgb, with_global)
+        half, pooled = half if with_global else (half, None)
         x = self.up_3.at_pixels(half, choose.clamp(0, S * S - 1))
         final = self.final[0]
         out = self._finish(F.linear(x, final.weight.flatten(1), final.bias))

@@ -58,7 +58,8 @@ __all__ = [
     "generate_frame",
 ]
 
-GENERATOR_VERSION = "1.0"
+# 1.1: objects/models_info.json (symmetries, diameters, families); the optional camera roll.
+GENERATOR_VERSION = "1.1"
 SPLITS = ("train", "val", "test")
 
 

@@ -1,0 +1,161 @@
+"""The symmetry head: a canonical regression target, a copy classifier, and their composition."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from dttd.geometry import random_rotation
+from dttd.models import DTTDNet, PoseLoss
+from dttd.models.losses import canonical_symmetric_target
+from dttd.symmetry import ContinuousSymmetry, Symmetries, axis_angle_matrix, symmetry_transforms
+
+BOX = Symmetries(discrete=(
+    [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0], [0, 0, 0, 1]],
+    [[-1, 0, 0, 0], [0, 1, 0, 0], [0, 0, -1, 0], [0, 0, 0, 1]],
+))  # fmt: skip
+CAN = Symmetries(continuous=(ContinuousSymmetry((0.0, 0.0, 1.0), (0.0, 0.0, 0.01)),))
+
+TINY_NET = dict(
+    rgb_base_width=8, psp_channels=16, up_channels=(8, 8, 8), d_rgb=8, point_widths=(8, 8),
+    point_global_width=16, point_code_dim=8, decoder=False, modality_d_model=8,
+    modality_heads=2, modality_ffn=16, pointwise_d_model=16, pointwise_heads=2, pointwise_ffn=16,
+    head_widths=(16, 8, 8), dropout=0.0, rgb_dropout=(0.0, 0.0, 0.0), rotation_repr="6d",
+)  # fmt: skip
+
+
+def _table(*sets: Symmetries, steps: int = 12):
+    Ts = [torch.as_tensor(symmetry_transforms(s, steps), dtype=torch.float32) for s in sets]
+    K = max(len(T) for T in Ts)
+    table = torch.eye(4).expand(len(Ts), K, 4, 4).clone()
+    for c, T in enumerate(Ts):
+        table[c, : len(T)] = T
+    return table, torch.tensor([len(T) for T in Ts])
+
+
+@pytest.mark.parametrize("sym", [BOX, CAN], ids=["box", "can"])
+def test_canonical_target_is_the_same_for_every_symmetric_copy(sym):
+    """The point of the canonical target: poses that look alike get one regression target."""
+    table, counts = _table(sym)
+    S = table[0, : counts[0]]
+    R = random_rotation(5, generator=torch.Generator().manual_seed(3))
+    t = torch.tensor([0.1, -0.05, 0.8]).expand(5, 3)
+    R0, t0, _ = canonical_symmetric_target(R, t, S.expand(5, -1, -1, -1), None)
+    for Sk in S:
+        Rk = R @ Sk[:3, :3]
+        tk = t + (R @ Sk[:3, 3:]).squeeze(-1)
+        R1, t1, _ = canonical_symmetric_target(Rk, tk, S.expand(5, -1, -1, -1), None)
+        torch.testing.assert_close(R1, R0, atol=1e-5, rtol=0)
+        torch.testing.assert_close(t1, t0, atol=1e-5, rtol=0)
+    # ...and it is the copy closest to the camera axes.
+    trace = torch.einsum("bij,bji->b", R0, torch.eye(3).expand(5, 3, 3))
+    for Sk in S:
+        assert (torch.einsum("bij,ji->b", R @ Sk[:3, :3], torch.eye(3)) <= trace + 1e-5).all()
+
+
+def test_padding_is_never_the_canonical_copy():
+    table, _ = _table(BOX)
+    valid = torch.zeros(1, 6, dtype=torch.bool)
+    valid[0, :4] = True
+    padded = torch.eye(4).expand(1, 6, 4, 4).clone()
+    padded[0, :4] = table[0]
+    # A pose whose best real copy is not the identity: the identity padding must not win either.
+    R = (torch.as_tensor(axis_angle_matrix([1, 0, 0], math.pi), dtype=torch.float32) @
+         torch.as_tensor(axis_angle_matrix([0, 0, 1], 0.2), dtype=torch.float32))[None]  # fmt: skip
+    _, _, k = canonical_symmetric_target(R, torch.zeros(1, 3), padded, valid)
+    assert int(k) < 4 and int(k) != 0
+
+
+def _net(num_classes=2, copies=24):
+    torch.manual_seed(0)
+    return DTTDNet(num_classes, num_points=16, modality_layers=1, pointwise_layers=1,
+                   symmetry_copies=copies, **TINY_NET)  # fmt: skip
+
+
+def _inputs(B=2, N=16, S=16):
+    g = torch.Generator().manual_seed(0)
+    pts = torch.tensor([0.0, 0.0, 0.7]) + 0.03 * torch.randn(B, N, 3, generator=g)
+    return torch.randn(B, 3, S, S, generator=g), pts, torch.randint(0, S * S, (B, N), generator=g)
+
+
+def test_the_output_undoes_the_classified_copy():
+    net = _net().eval()
+    table, counts = _table(BOX, CAN)
+    net.set_symmetries(table, counts)
+    rgb, pts, choose = _inputs()
+    obj = torch.tensor([0, 1])
+    with torch.no_grad():
+        out = net(rgb, pts, choose, obj)
+    assert out["sym_logits"].shape == (2, 24)
+    k = out["sym_logits"].argmax(-1)
+    assert int(k[0]) < 4  # padding of the box's 4 copies is never chosen
+    for b in range(2):
+        S = table[obj[b], k[b]]
+        # Composing the output with the chosen copy gives back the raw prediction.
+        torch.testing.assert_close(out["rot"][b] @ S[:3, :3], out["rot_raw"][b], atol=1e-5, rtol=0)
+        t_back = out["trans"][b] + (out["rot"][b] @ S[:3, 3:]).squeeze(-1)
+        torch.testing.assert_close(t_back, out["trans_raw"][b], atol=1e-6, rtol=0)
+    R, t, _ = net.select_pose(out)
+    assert R.shape == (2, 3, 3) and t.shape == (2, 3)
+
+
+def test_the_copies_travel_with_the_weights():
+    net = _net()
+    table, counts = _table(BOX, CAN)
+    net.set_symmetries(table, counts)
+    other = _net()
+    other.load_state_dict(net.state_dict())
+    torch.testing.assert_close(other.symmetry_table, net.symmetry_table)
+    assert torch.equal(other.symmetry_valid, net.symmetry_valid)
+
+
+def test_too_many_copies_is_a_clear_error():
+    net = _net(copies=8)
+    table, counts = _table(BOX, CAN)  # the can needs 12 (12 steps of its revolution)
+    with pytest.raises(ValueError, match="symmetry_copies to 12"):
+        net.set_symmetries(table, counts)
+    with pytest.raises(ValueError, match="6d"):
+        DTTDNet(2, num_points=16, modality_layers=1, pointwise_layers=1, symmetry_copies=4,
+                **{**TINY_NET, "rotation_repr": "quat"})  # fmt: skip
+
+
+def test_loss_teaches_the_copy_and_regresses_the_canonical_pose():
+    net = _net(num_classes=1, copies=4)
+    table, counts = _table(BOX)
+    net.set_symmetries(table, counts)
+    rgb, pts, choose = _inputs(B=4)
+    R_gt = random_rotation(4, generator=torch.Generator().manual_seed(1))
+    t_gt = pts.mean(1)
+    mp = 0.03 * torch.randn(4, 20, 3, generator=torch.Generator().manual_seed(2))
+    batch = {"model_points": mp, "target": mp @ R_gt.transpose(1, 2) + t_gt[:, None],
+             "R": R_gt, "t": t_gt, "points": pts, "obj_id": torch.zeros(4, dtype=torch.long)}  # fmt: skip
+    out = net(rgb, pts, choose, batch["obj_id"])
+    syms = table[batch["obj_id"]]
+    loss = PoseLoss(cdl_reference="none", symmetry_target="canonical", symmetry_weight=0.5)
+    parts = loss(out, batch, symmetries=syms, symmetry_valid=torch.ones(4, 4, dtype=torch.bool))
+    assert parts["symmetry"] > 0 and torch.isfinite(parts["loss"])
+    parts["loss"].backward()
+    head = net.symmetry_head
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in head.parameters())
+    with pytest.raises(ValueError, match="canonical"):
+        PoseLoss(cdl_reference="none")(out, batch, symmetries=syms)
+
+
+def test_crop_cnn_feeds_the_copy_classifier():
+    from dttd.models.heads import CropCNN
+
+    cnn = CropCNN(4)
+    assert cnn(torch.randn(2, 3, 16, 16)).shape == (2, 64)
+    with pytest.raises(ValueError, match="positive"):
+        CropCNN(0)
+    torch.manual_seed(0)
+    net = DTTDNet(2, num_points=16, modality_layers=1, pointwise_layers=1, symmetry_copies=24,
+                  copy_cnn_width=4, **TINY_NET)  # fmt: skip
+    net.set_symmetries(*_table(BOX, CAN))
+    rgb, pts, choose = _inputs()
+    out = net(rgb, pts, choose, torch.tensor([0, 1]))
+    out["sym_logits"].sum().backward()
+    # The logits depend on the crop through the CNN (its first conv gets a gradient).
+    assert net.copy_cnn.body[0].weight.grad.abs().sum() > 0
