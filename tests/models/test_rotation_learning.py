@@ -111,6 +111,8 @@ def two_threads():
     torch.set_num_threads(before)
 
 
+# About a minute on 2 free cores; the limit is for a loaded machine, not the expected time.
+@pytest.mark.timeout(1500)
 def test_rotation_is_learnt_from_the_input(poses, two_threads):
     train, held = poses
     net = _fit(train, steps=400, center_points=True, rotation_repr="6d")
