@@ -10,7 +10,9 @@ run as a Markdown table and writes it to ``<out>/summary.md``.
     .venv/bin/python tools/rotation_recipe.py --table              # only the table
 
 Each run takes as long as the main job (about 15 minutes on 2 cores), so the whole list takes
-hours; ``--set`` adds overrides to every variant (e.g. ``--set data.root=PATH``).
+hours; ``--set`` adds overrides to every variant (e.g. ``--set data.root=PATH``). The README's
+table was measured with 8 full epochs, ``--set trainer.max_time=00:00:40:00`` (the CPU preset's
+13-minute limit stops a run earlier on a loaded machine).
 """
 
 from __future__ import annotations
