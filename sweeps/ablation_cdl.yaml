@@ -1,5 +1,5 @@
 # Paper table "CDL supervised by": M8P4+GFF with the Chamfer loss on the LiDAR depth, on the CAD
-# model (the paper's choice), and without CDL (DESIGN.md section 5).
+# model (the paper's choice), and without CDL (docs/REFERENCE.md section 5).
 # Run with reuse of finished jobs:   make ablation   |   python -m dttd.reports run ablation_cdl
 # Or as a plain Hydra multirun:
 #   python src/train.py -m experiment=ablation_cpu model=m8p4 +gff=true seed=0,1 cdl=depth,cad,none

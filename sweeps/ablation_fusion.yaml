@@ -1,5 +1,5 @@
 # Paper table "fusion layers": mXpY = X modality-fusion and Y point-wise-fusion layers
-# (DESIGN.md section 5). As in the paper, without GFF (its m8p4 row is the GFF table's M8P4 row,
+# (docs/REFERENCE.md section 5). As in the paper, without GFF (its m8p4 row is the GFF table's M8P4 row,
 # so that job is shared with ablation_gff); CDL on the CAD model.
 # Run with reuse of finished jobs:   make ablation   |   python -m dttd.reports run ablation_fusion
 # Or as a plain Hydra multirun:

@@ -1,4 +1,4 @@
-# Paper table "GFF": M8P4 with and without geometric feature filtering (DESIGN.md section 5).
+# Paper table "GFF": M8P4 with and without geometric feature filtering (docs/REFERENCE.md section 5).
 # Run with reuse of finished jobs:   make ablation   |   python -m dttd.reports run ablation_gff
 # Or as a plain Hydra multirun, one command per row (no deduplication across tables):
 #   python src/train.py -m experiment=ablation_cpu model=m8p4 cdl=cad seed=0,1

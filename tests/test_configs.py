@@ -36,7 +36,7 @@ def test_default_config_is_cpu_preset_without_gff():
     cfg = _compose()
     validate_config(cfg, TrainConfig)
     assert cfg.preset == "cpu"
-    assert "gff" not in cfg  # absent unless appended (DESIGN.md section 4)
+    assert "gff" not in cfg  # absent unless appended (docs/REFERENCE.md section 4)
     assert cfg.model.gff is False
     # The CPU preset's default variant is m2p1 (conf/experiment/cpu.yaml); the command line wins.
     assert (cfg.model.modality_layers, cfg.model.pointwise_layers) == (2, 1)

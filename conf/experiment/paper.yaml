@@ -1,5 +1,5 @@
 # @package _global_
-# Paper scale (DESIGN.md section 1): the paper's widths (the schema defaults), N = 1000 points,
+# Paper scale (docs/REFERENCE.md section 1): the paper's widths (the schema defaults), N = 1000 points,
 # M = 500 model points, the paper's schedule (AdamW 0.05, 1 epoch warm-up to 1e-5, cosine to
 # 1e-6, decay at 0.033 m), the full DTTD-Mobile release, on a GPU.
 #   python src/train.py experiment=paper data.root=/path/to/DTTD_Mobile

@@ -45,7 +45,7 @@ def adds_bruteforce(R_pred, t_pred, R_gt, t_gt, points):
 
 
 def voc_auc_loop(distances, max_threshold=0.1):
-    """Plain-loop port of the YCB-Video toolbox's VOCap as DESIGN.md section 3 describes it."""
+    """Plain-loop port of the YCB-Video toolbox's VOCap as docs/REFERENCE.md section 3 describes it."""
     d = np.array(distances, dtype=np.float64).reshape(-1)
     n = d.size
     d = np.where(np.isfinite(d) & (d <= max_threshold), d, np.inf)

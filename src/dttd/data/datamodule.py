@@ -170,7 +170,7 @@ class DTTDDataModule(L.LightningDataModule):
                     raise DatasetError(
                         f"{self.root}: not a {source} tree: it has no "
                         f"{' or '.join(d + '/' for d in options)} directory (data.root should "
-                        f"point at the release's top folder; see DESIGN.md section 2)"
+                        f"point at the release's top folder; see docs/REFERENCE.md section 2)"
                     )
         self.splits = {
             "train": train_split or DEFAULT_SPLITS[source]["train"],

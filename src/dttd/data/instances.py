@@ -1,4 +1,4 @@
-"""Per-instance processing shared by every dataset format (DESIGN.md section 1 step 1).
+"""Per-instance processing shared by every dataset format (docs/REFERENCE.md section 1 step 1).
 
 One object instance of one frame becomes one :class:`~dttd.data.sample.Sample`:
 
@@ -440,7 +440,7 @@ def sample_points(
 
 
 def depth_add(depth_m: np.ndarray, reference_m: np.ndarray, mask: np.ndarray) -> float:
-    """Per-instance depth-ADD (DESIGN.md section 2): mean ``|measured - reference|`` in metres
+    """Per-instance depth-ADD (docs/REFERENCE.md section 2): mean ``|measured - reference|`` in metres
     over mask pixels where both depths are > 0; NaN when there is no such pixel."""
     both = (
         mask & (depth_m > 0) & (reference_m > 0) & np.isfinite(depth_m) & np.isfinite(reference_m)

@@ -1,4 +1,4 @@
-"""The sample contract: what every dataset yields for one object instance (DESIGN.md section 2).
+"""The sample contract: what every dataset yields for one object instance (docs/REFERENCE.md section 2).
 
 A batch is the same dict with a leading batch dimension on every tensor (``frame`` becomes a
 list of strings); ``torch.utils.data.default_collate`` builds it, so no custom collate is needed

@@ -1,4 +1,4 @@
-"""YCB-Video reader: ``YCBVideoDataset`` over object instances (DESIGN.md section 2).
+"""YCB-Video reader: ``YCBVideoDataset`` over object instances (docs/REFERENCE.md section 2).
 
 Layout (``root`` is the dataset root)::
 
@@ -79,7 +79,7 @@ YCB_SYMMETRIC = (
     "052_extra_large_clamp",
     "061_foam_brick",
 )
-# The two cameras of the release (DESIGN.md): videos < 60 and data_syn, videos >= 60.
+# The two cameras of the release (docs/REFERENCE.md): videos < 60 and data_syn, videos >= 60.
 YCB_CAMERAS = {
     1: np.array([[1066.778, 0, 312.9869], [0, 1067.487, 241.3109], [0, 0, 1]]),
     2: np.array([[1077.836, 0, 323.7872], [0, 1078.189, 279.6921], [0, 0, 1]]),

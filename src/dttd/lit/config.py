@@ -8,7 +8,7 @@ composing, with the offending key in the message. :func:`validate_config` runs b
 starts and also catches what Hydra lets through: keys appended with ``+`` and keys that the
 instantiated class does not accept (every ``_target_`` node is checked against its signature).
 
-``gff`` is deliberately *not* declared anywhere (DESIGN.md section 4): it is absent unless the user
+``gff`` is deliberately *not* declared anywhere (docs/REFERENCE.md section 4): it is absent unless the user
 appends it (``+gff=true``, ``++gff=true``, ``+gff=false``) and ``model.gff`` reads it with
 ``${oc.select:gff,false}``.
 """
@@ -130,7 +130,7 @@ class LossConfig:
 
 @dataclass
 class OptimConfig:
-    """AdamW + linear warm-up + cosine, and the DenseFusion-style decay (DESIGN.md section 1)."""
+    """AdamW + linear warm-up + cosine, and the DenseFusion-style decay (docs/REFERENCE.md section 1)."""
 
     lr: float = 1.0e-5
     min_lr: float = 1.0e-6

@@ -1,4 +1,4 @@
-"""Pose metrics: ADD, ADD-S, ADD(S), VOC-style AUC and threshold rates (DESIGN.md section 3).
+"""Pose metrics: ADD, ADD-S, ADD(S), VOC-style AUC and threshold rates (docs/REFERENCE.md section 3).
 
 ``dttd.metrics.functional`` has the pure torch functions; ``PoseMetrics`` accumulates them over an
 evaluation (DDP-safe) and returns the pooled, per-object and mean-of-objects tables.

@@ -1,4 +1,4 @@
-"""Pose-error metrics as pure, batched torch functions (DESIGN.md section 3).
+"""Pose-error metrics as pure, batched torch functions (docs/REFERENCE.md section 3).
 
 Conventions: a pose ``(R, t)`` maps object-frame points to camera-frame points, lengths are
 metres, ``R`` is ``(B, 3, 3)``, ``t`` is ``(B, 3)`` and the model points are ``(M, 3)`` (shared by

@@ -1,4 +1,4 @@
-"""DTTDNet and its losses (DESIGN.md section 1; interface in docs/ARCHITECTURE.md)."""
+"""DTTDNet and its losses (docs/REFERENCE.md section 1; interface in docs/ARCHITECTURE.md)."""
 
 from dttd.models.dttdnet import CPU_PRESET, VARIANTS, DTTDNet, select_pose
 from dttd.models.losses import PoseLoss, add_per_pose, adds_per_pose, chamfer_distance

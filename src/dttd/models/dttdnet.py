@@ -1,6 +1,6 @@
 """DTTDNet: RGB branch + geometry branch (+ GFF) -> modality fusion -> point-wise fusion -> heads.
 
-Defaults are the paper's (DESIGN.md section 1); every width is a keyword so a small CPU preset is
+Defaults are the paper's (docs/REFERENCE.md section 1); every width is a keyword so a small CPU preset is
 just settings (see :data:`CPU_PRESET`). Variant ``mXpY`` = ``modality_layers=X, pointwise_layers=Y``.
 """
 

@@ -1,4 +1,4 @@
-"""The two fusion stages of DTTDNet (DESIGN.md section 1, steps 5-6).
+"""The two fusion stages of DTTDNet (docs/REFERENCE.md section 1, steps 5-6).
 
 :class:`EncoderLayer` is a post-norm transformer encoder layer (GELU, dropout) with the exact
 parameters and state-dict names of ``nn.TransformerEncoderLayer(batch_first=True)``, built on

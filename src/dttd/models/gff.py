@@ -1,5 +1,5 @@
 """Geometric feature filtering (GFF): a learnable global filter in the frequency domain along the
-point axis (DESIGN.md section 1, step 4; the FMLP-Rec filter layer).
+point axis (docs/REFERENCE.md section 1, step 4; the FMLP-Rec filter layer).
 
 ``y = LayerNorm(x + irfft(rfft(x) * W))`` with ``W`` complex ``(N//2 + 1, C)``, stored as a real
 ``(N//2 + 1, C, 2)`` parameter (``complex_weight``, as official; initialised ``0.02 * randn``).

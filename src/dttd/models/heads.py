@@ -1,4 +1,4 @@
-"""Per-point, per-class pose heads of DTTDNet (DESIGN.md section 1, step 7).
+"""Per-point, per-class pose heads of DTTDNet (docs/REFERENCE.md section 1, step 7).
 
 Each head is an MLP ``in_dim -> 640 -> 256 -> 128 -> num_classes * k`` (as official). Only the
 output rows of each instance's class are evaluated: the last layer's weights are gathered per

@@ -1,4 +1,4 @@
-"""DTTDNet's training losses (DESIGN.md section 1, "Losses").
+"""DTTDNet's training losses (docs/REFERENCE.md section 1, "Losses").
 
 * ADD with confidence: ``L_ADD = mean_i(c_i dis_i - w log c_i)`` over the N per-point poses, with
   ``dis_i`` the ADD (ADD-S for symmetric instances) of point i's pose over the M model points.

@@ -1,4 +1,4 @@
-"""Geometry branch of DTTDNet: a PointNet auto-encoder (DESIGN.md section 1, step 3).
+"""Geometry branch of DTTDNet: a PointNet auto-encoder (docs/REFERENCE.md section 1, step 3).
 
 Per-point layers are ``nn.Linear`` on ``(B, N, C)`` (the same parameters as the official 1x1
 ``Conv1d`` on ``(B, C, N)``, without the transposes).

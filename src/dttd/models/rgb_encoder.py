@@ -1,5 +1,5 @@
 """RGB branch of DTTDNet: a dilated ResNet-18 (output stride 8), a PSP module and three bilinear
-up-sampling stages back to the crop resolution (DESIGN.md section 1, step 2).
+up-sampling stages back to the crop resolution (docs/REFERENCE.md section 1, step 2).
 
 Module names follow the official release (``feats``, ``psp``, ``up_1..3``, ``final``) and, inside
 ``feats``, torchvision's ResNet-18 key names (``conv1``, ``bn1``, ``layer1.0.conv1``, ...,

@@ -1,4 +1,4 @@
-"""PUBLISHED figures of the DTTDNet paper (DTTD-Mobile test set), as quoted in DESIGN.md section 5.
+"""PUBLISHED figures of the DTTDNet paper (DTTD-Mobile test set), as quoted in docs/REFERENCE.md section 5.
 
 These are data, not results of this code: the generated tables print them beside the measured
 figures, always under a "published" label. Keys of a row: ``add_auc``, ``adds_auc`` (x100),

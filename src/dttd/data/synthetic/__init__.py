@@ -1,4 +1,4 @@
-"""Synthetic iPhone-LiDAR RGB-D data in the DTTD-Mobile layout (DESIGN.md, "Synthetic data").
+"""Synthetic iPhone-LiDAR RGB-D data in the DTTD-Mobile layout (docs/REFERENCE.md, "Synthetic data").
 
 ``objects`` builds the 18 DTTD-Mobile-like objects, ``render`` samples and ray-casts scenes,
 ``lidar_noise`` degrades the clean depth like an iPhone LiDAR, ``generate`` writes datasets,

@@ -33,7 +33,7 @@ def calibration_table(
 ) -> dict[float, dict[str, float]]:
     """strength -> {family: mean depth-ADD (m), "all": mean over instances, "non_marker": ...}.
 
-    Per instance depth-ADD as in DESIGN.md; families as in ``objects.OBJECTS``. The scenes are
+    Per instance depth-ADD as in docs/REFERENCE.md; families as in ``objects.OBJECTS``. The scenes are
     ``sample_scene``'s with ``table_probability`` and ``resting_pose`` (SyntheticConfig's fields).
     """
     noise = noise or LidarNoiseConfig()

@@ -1,7 +1,7 @@
 """iPhone-LiDAR noise model: what the ARKit depth map does to a clean rendered depth.
 
 The ARKit depth map is 256x192, densified from a sparse dot pattern, and nearest-upsampled to the
-colour image with a small misalignment. DTTD-Mobile's large depth errors (DESIGN.md, depth-ADD)
+colour image with a small misalignment. DTTD-Mobile's large depth errors (docs/REFERENCE.md, depth-ADD)
 come mostly from that: mask pixels near object edges, and most pixels of a thin object, carry the
 depth of the background behind them. The model, in order (all on the low-resolution grid):
 
@@ -69,7 +69,7 @@ class LidarNoiseResult:
 
 
 def depth_add(depth: np.ndarray, depth_clean: np.ndarray, mask: np.ndarray) -> float:
-    """depth-ADD of one object in one frame (DESIGN.md section 2), metres.
+    """depth-ADD of one object in one frame (docs/REFERENCE.md section 2), metres.
 
     Mean of ``|depth - depth_clean|`` over pixels of ``mask`` where both depths are > 0;
     NaN when there is no such pixel. All arrays ``(H, W)``; depths in metres.
