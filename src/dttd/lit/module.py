@@ -223,6 +223,8 @@ class DTTDLitModule(pl.LightningModule):
         table, counts = shape_symmetry_table(object_info, num_classes, steps)
         self.register_buffer("shape_symmetry_lut", table, persistent=False)
         self.register_buffer("shape_symmetry_counts", counts, persistent=False)
+        valid = torch.arange(table.shape[1])[None] < counts[:, None]  # (C, K): not padding
+        self.register_buffer("shape_symmetry_valid", valid, persistent=False)
         model_points = {int(k): torch.as_tensor(v) for k, v in dm.eval_model_points.items()}
         for name in ("val", "test", "baseline"):
             self._metrics[name] = PoseMetrics(
@@ -254,11 +256,8 @@ class DTTDLitModule(pl.LightningModule):
     def _loss(self, out: Mapping[str, torch.Tensor], batch: Mapping[str, Any]):
         obj_id = batch["obj_id"]
         if self.in_symmetry_warmup() or getattr(self.net, "symmetry_head", None) is not None:
-            counts = self.shape_symmetry_counts[obj_id]
-            K = self.shape_symmetry_lut.shape[1]
-            valid = torch.arange(K, device=counts.device)[None] < counts[:, None]
             return self.loss_fn(out, batch, symmetries=self.shape_symmetry_lut[obj_id],
-                                symmetry_valid=valid)  # fmt: skip
+                                symmetry_valid=self.shape_symmetry_valid[obj_id])  # fmt: skip
         return self.loss_fn(out, batch, self.symmetric_lut[obj_id])
 
     def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor | None:

@@ -306,14 +306,11 @@ class PoseLoss:
         if symmetries is not None and self.symmetry_target == "canonical":
             R_gt, t_gt, k = canonical_symmetric_target(R_gt, t_gt, symmetries, symmetry_valid)
             copy_index = k[:, None].expand(-1, R.shape[1])
-            dis = add_per_pose(R, trans, R_gt, t_gt, model_points)
         elif symmetries is not None:
             R_gt, t_gt, copy_index = nearest_symmetric_target(
                 R, trans, R_gt, t_gt, model_points, symmetries
             )
-            dis = add_per_pose(R, trans, R_gt, t_gt, model_points)
-        else:
-            dis = add_per_pose(R, trans, R_gt, t_gt, model_points)  # (B, N)
+        dis = add_per_pose(R, trans, R_gt, t_gt, model_points)  # (B, N)
         if symmetries is None and symmetric is not None and bool(symmetric.any()):
             sym = symmetric.to(device=dis.device, dtype=torch.bool)
             dis_sym = adds_per_pose(R[sym], trans[sym], target[sym], model_points[sym])
