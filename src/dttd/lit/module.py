@@ -40,26 +40,12 @@ from torchmetrics import MeanMetric
 from dttd.lit.baseline import centroid_baseline
 from dttd.lit.outputs import to_builtin, write_test_outputs
 from dttd.lit.schedule import WarmupCosineLR
+from dttd.metrics.spec import logged_keys
 
 __all__ = ["METRIC_KEYS", "DTTDLitModule", "NonFiniteLossError", "shape_symmetry_table"]
 
-#: PoseMetrics figures logged per stage (pooled over all instances).
-METRIC_KEYS = (
-    "add_auc",
-    "adds_auc",
-    "add_s_auc",
-    "add_lt_1cm",
-    "add_lt_2cm",
-    "adds_lt_1cm",
-    "adds_lt_2cm",
-    "add_s_lt_1cm",
-    "add_s_lt_2cm",
-    "rot_err_median",
-    "rot_err_sym_median",
-    "rot_err_shape_median",
-    "trans_err_median",
-    "mssd_ar",
-)
+#: PoseMetrics figures logged per stage (pooled over all instances): the spec table's.
+METRIC_KEYS = logged_keys()
 
 
 def shape_symmetry_table(

@@ -18,6 +18,8 @@ from typing import Any
 
 import torch
 
+from dttd.metrics.spec import metric, table_keys
+
 __all__ = [
     "COLUMNS",
     "comparison_markdown",
@@ -26,32 +28,8 @@ __all__ = [
     "write_test_outputs",
 ]
 
-#: Per-object table columns: (key in a PoseMetrics block, header).
-COLUMNS: tuple[tuple[str, str], ...] = (
-    ("count", "instances"),
-    ("add_auc", "ADD AUC"),
-    ("adds_auc", "ADD-S AUC"),
-    ("add_s_auc", "ADD(S) AUC"),
-    ("add_lt_1cm", "ADD <1cm"),
-    ("add_lt_2cm", "ADD <2cm"),
-    ("adds_lt_1cm", "ADD-S <1cm"),
-    ("adds_lt_2cm", "ADD-S <2cm"),
-    ("rot_err_median", "R err median (deg)"),
-    ("rot_err_sym_median", "R err sym. median (deg)"),
-    ("rot_err_shape_median", "R err shape-sym. median (deg)"),
-    ("trans_err_median", "t err median (m)"),
-    ("mssd_ar", "AR MSSD"),
-    ("depth_add", "depth-ADD (m)"),
-)
-
-#: Decimals of the keys not shown with 2 (metres need 4; degrees 1). Counts are integers.
-_DIGITS = {
-    "depth_add": 4,
-    "trans_err_median": 4,
-    "rot_err_median": 1,
-    "rot_err_sym_median": 1,
-    "rot_err_shape_median": 1,
-}
+#: Per-object table columns: (key in a PoseMetrics block, header), from the spec table.
+COLUMNS: tuple[tuple[str, str], ...] = tuple((k, metric(k).label) for k in table_keys())
 
 #: ``per_instance.csv`` after frame, obj_id and name: (PoseMetrics.per_instance key, header,
 #: decimals). Degrees get 4 decimals: beyond that they only show float32 round-off.
@@ -67,9 +45,9 @@ PER_INSTANCE_COLUMNS: tuple[tuple[str, str, int], ...] = (
     ("mssd", "mssd", 6),
 )
 
-#: The figures of the model-vs-baseline comparison: the table's metric columns.
+#: The figures of the model-vs-baseline comparison: the table's columns that have a direction.
 SUMMARY_KEYS: tuple[tuple[str, str], ...] = tuple(
-    column for column in COLUMNS if column[0] not in ("count", "depth_add")
+    column for column in COLUMNS if metric(column[0]).higher_is_better is not None
 )
 
 
@@ -93,7 +71,7 @@ def _fmt(value: Any, key: str) -> str:
         return "-"
     if key == "count":
         return str(int(value))
-    return f"{float(value):.{_DIGITS.get(key, 2)}f}"
+    return f"{float(value):.{metric(key).decimals}f}"
 
 
 def per_object_rows(results: Mapping[str, Any]) -> list[dict[str, Any]]:
@@ -136,7 +114,7 @@ def comparison_markdown(
         if baseline is not None:
             b = baseline.get(key)
             diff = None if m is None or b is None else float(m) - float(b)
-            row += [_fmt(b, key), "-" if diff is None else f"{diff:+.{_DIGITS.get(key, 2)}f}"]
+            row += [_fmt(b, key), "-" if diff is None else f"{diff:+.{metric(key).decimals}f}"]
         body.append(row)
     body.append(["instances", _fmt(model.get("count"), "count")] + (["", ""] if baseline else []))
     return _markdown_table(headers, body)

@@ -1,14 +1,18 @@
 """Pose metrics: ADD, ADD-S, ADD(S), VOC-style AUC and threshold rates (docs/REFERENCE.md section 3).
 
 ``dttd.metrics.functional`` has the pure torch functions; ``PoseMetrics`` accumulates them over an
-evaluation (DDP-safe) and returns the pooled, per-object and mean-of-objects tables.
+evaluation (DDP-safe) and returns the pooled, per-object and mean-of-objects tables;
+``dttd.metrics.spec`` is the table of reported figures (label, decimals, unit, direction).
 """
 
 from dttd.metrics.functional import accuracy_curve, add, add_s, adds, auc, rate
 from dttd.metrics.plot import plot_accuracy_curves
 from dttd.metrics.pose import PoseMetrics, flatten_metrics
+from dttd.metrics.spec import METRICS, MetricSpec, metric
 
 __all__ = [
+    "METRICS",
+    "MetricSpec",
     "PoseMetrics",
     "accuracy_curve",
     "add",
@@ -16,6 +20,7 @@ __all__ = [
     "adds",
     "auc",
     "flatten_metrics",
+    "metric",
     "plot_accuracy_curves",
     "rate",
 ]

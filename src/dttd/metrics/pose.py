@@ -80,7 +80,8 @@ class PoseMetrics(Metric):
     """
 
     is_differentiable = False
-    higher_is_better = True
+    # A block mixes accuracies and errors: each figure's direction is in dttd.metrics.spec.
+    higher_is_better = None
     full_state_update = False
 
     def __init__(

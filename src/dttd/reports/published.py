@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+from dttd.metrics.spec import PAPER_KEYS, metric
+
 __all__ = [
     "METRICS",
     "PUBLISHED",
@@ -27,12 +29,7 @@ __all__ = [
 PUBLISHED_SOURCE = "DTTDNet paper, DTTD-Mobile test set (real iPhone 14 Pro data)"
 
 #: The paper tables' columns: (key in a PoseMetrics block, header).
-METRICS: tuple[tuple[str, str], ...] = (
-    ("add_auc", "ADD AUC"),
-    ("adds_auc", "ADD-S AUC"),
-    ("add_lt_1cm", "ADD <1cm"),
-    ("adds_lt_1cm", "ADD-S <1cm"),
-)
+METRICS: tuple[tuple[str, str], ...] = tuple((k, metric(k).label) for k in PAPER_KEYS)
 
 
 def _row(add_auc: float, adds_auc: float, add_lt_1cm: float, adds_lt_1cm: float) -> dict:

@@ -22,6 +22,7 @@ from typing import Any
 
 import yaml
 
+from dttd.metrics.spec import SWEEP_EXTRA_KEYS, metric
 from dttd.reports.published import (
     METRICS,
     PUBLISHED_MAIN_COMPARISON,
@@ -41,11 +42,9 @@ __all__ = [
     "write_table_files",
 ]
 
-#: Measured columns beyond the paper's (the paper publishes none of them): the rotation error
-#: that forgives the objects' appearance symmetries, and BOP's AR_MSSD.
-EXTRA_METRICS: tuple[tuple[str, str, int], ...] = (
-    ("rot_err_sym_median", "R err sym. median (deg)", 1),
-    ("mssd_ar", "AR MSSD", 2),
+#: Measured columns beyond the paper's: (key, header, decimals), from the spec table.
+EXTRA_METRICS: tuple[tuple[str, str, int], ...] = tuple(
+    (k, metric(k).label, metric(k).decimals) for k in SWEEP_EXTRA_KEYS
 )
 
 #: Worst state first: the state a row shows when none of its seeds finished.

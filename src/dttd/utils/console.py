@@ -13,7 +13,15 @@ from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 from rich.table import Table
 
+from dttd.metrics.spec import metric
+
 __all__ = ["print_config_tree", "print_preset", "print_summary"]
+
+#: The end-of-run summary's figures (the full set is in the run's test/comparison.md).
+_SUMMARY_KEYS = (
+    "add_auc", "adds_auc", "add_lt_1cm", "add_lt_2cm", "adds_lt_1cm", "adds_lt_2cm",
+    "rot_err_median", "rot_err_sym_median", "trans_err_median",
+)  # fmt: skip
 
 _ORDER = ("preset", "model", "cdl", "data", "trainer", "optim", "loss", "callbacks", "logger")
 
@@ -48,8 +56,8 @@ def print_preset(cfg: DictConfig) -> None:
     )
 
 
-def _fmt(value: Any) -> str:
-    return "-" if value is None else f"{float(value):.2f}"
+def _fmt(value: Any, decimals: int = 2, sign: str = "") -> str:
+    return "-" if value is None else f"{float(value):{sign}.{decimals}f}"
 
 
 @rank_zero_only
@@ -65,25 +73,19 @@ def print_summary(
     if test_summary is not None:
         model = test_summary["results"]["all"]
         baseline = test_summary.get("baseline", {}).get("all") if test_summary else None
-        table = Table(title="Test split, all objects pooled (AUC x100, rates in %)")
+        table = Table(title="Test split, all objects pooled (AUC x100, rates in %, errors in deg and m)")
         table.add_column("figure")
         table.add_column("model", justify="right")
         if baseline:
             table.add_column("baseline: centroid + identity R", justify="right")
             table.add_column("difference", justify="right")
-        for key, name in (
-            ("add_auc", "ADD AUC"),
-            ("adds_auc", "ADD-S AUC"),
-            ("add_lt_1cm", "ADD <1cm"),
-            ("add_lt_2cm", "ADD <2cm"),
-            ("adds_lt_1cm", "ADD-S <1cm"),
-            ("adds_lt_2cm", "ADD-S <2cm"),
-        ):
-            row = [name, _fmt(model.get(key))]
+        for key in _SUMMARY_KEYS:
+            spec = metric(key)
+            row = [spec.label, _fmt(model.get(key), spec.decimals)]
             if baseline:
                 b = baseline.get(key)
                 diff = None if model.get(key) is None or b is None else model[key] - b
-                row += [_fmt(b), "-" if diff is None else f"{diff:+.2f}"]
+                row += [_fmt(b, spec.decimals), _fmt(diff, spec.decimals, "+")]
             table.add_row(*row)
         table.add_row("instances", str(model.get("count", "-")), *([""] * (2 if baseline else 0)))
         console.print(table)
