@@ -18,7 +18,8 @@ from pathlib import Path
 
 import torch
 
-from dttd.lit.run import load_run_config, read_checkpoint
+from dttd.lit.checkpoint import load_module
+from dttd.lit.run import load_run_config
 
 
 def collect(module, loader, limit: int):
@@ -49,7 +50,6 @@ def angle_deg(A, B):
 def main() -> None:
     from hydra.utils import instantiate
 
-    from dttd.lit.module import DTTDLitModule
     from dttd.models.heads import rotation_from_6d
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -57,14 +57,11 @@ def main() -> None:
     ap.add_argument("--max-train", type=int, default=4000)
     ap.add_argument("--steps", type=int, default=1500)
     args = ap.parse_args()
-    checkpoint = read_checkpoint(args.ckpt)
     cfg = load_run_config(args.ckpt)
     dm = instantiate(cfg.data, augment=False, num_workers=0, cache_crops="none", progress=False)
     dm.prepare_data()
     dm.setup("fit")
-    module = DTTDLitModule(**checkpoint["hyper_parameters"])
-    module.load_state_dict(checkpoint["state_dict"])
-    module.eval()
+    module = load_module(args.ckpt)
     train = collect(module, dm.train_dataloader(), args.max_train)
     val = collect(module, dm.val_dataloader(), 10**9)
     X, Xv = train[0], val[0]

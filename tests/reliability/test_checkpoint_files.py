@@ -164,3 +164,28 @@ def test_checkpoints_of_the_platform_load_weights_only(trained):
     good, _ = trained
     checkpoint = torch.load(good, weights_only=True)
     assert read_checkpoint(good)["epoch"] == checkpoint["epoch"] == 0
+
+
+def test_load_module_is_the_one_reader(fault_case, trained, tmp_path):
+    """load_module gives the trained weights in eval mode, refuses every bad file like
+    read_checkpoint, and names the file when the weights do not fit the network they name."""
+    from dttd.lit.checkpoint import load_module
+
+    good, _ = trained
+    module = load_module(good)
+    state = torch.load(good, weights_only=True)["state_dict"]
+    assert not module.training
+    assert all(torch.equal(module.state_dict()[k], v) for k, v in state.items())
+    bad = _bad_file("unsafe pickle", good, tmp_path / "unsafe.ckpt")
+    with pytest.raises(CheckpointError, match="unsafe unpickling"):
+        load_module(bad)
+    checkpoint = torch.load(good, weights_only=True)
+    checkpoint["state_dict"] = {
+        k: v[..., :1] if v.ndim else v for k, v in checkpoint["state_dict"].items()
+    }
+    torch.save(checkpoint, tmp_path / "misfit.ckpt")
+    with fault_case.expect_error(
+        "weights that do not fit their network", CheckpointError,
+        mentions=[tmp_path / "misfit.ckpt", "do not fit"],
+    ):  # fmt: skip
+        load_module(tmp_path / "misfit.ckpt")

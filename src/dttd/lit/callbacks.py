@@ -279,7 +279,7 @@ class AtomicCheckpointIO(TorchCheckpointIO):
     flushed and fsynced, renamed over the target with ``os.replace`` and the directory is fsynced:
     an interrupted save (SIGKILL, full disk, pre-emption) leaves the previous ``last.ckpt`` intact.
     The temporary files of saves that were killed are removed by the next save of the same target.
-    (Reading is ``dttd.lit.run.read_checkpoint``: ``weights_only`` and checks with clear errors.)
+    (Reading is ``dttd.lit.checkpoint.read_checkpoint``: ``weights_only`` and checks with clear errors.)
     """
 
     def save_checkpoint(

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import pickle
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -28,6 +27,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from torch.utils.data import DataLoader
 
 from dttd.lit.callbacks import AtomicCheckpointIO
+from dttd.lit.checkpoint import CheckpointError, load_module, read_checkpoint
 from dttd.lit.config import (
     ConfigError,
     EvalConfig,
@@ -110,58 +110,6 @@ def _module_kwargs(cfg: DictConfig) -> dict[str, Any]:
         "baseline": bool(cfg.baseline),
         "nonfinite": resolved.get("nonfinite_loss"),
     }
-
-
-class CheckpointError(ConfigError):
-    """A checkpoint file that cannot be used: unreadable, foreign, unsafe or of another config."""
-
-
-def read_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read a DTTDLitModule checkpoint with ``weights_only=True``; a clear error naming the file
-    for a missing, truncated or corrupt file, a file that needs unsafe unpickling (arbitrary
-    Python objects: refused), and a file that is not a Lightning / DTTDLitModule checkpoint."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file")
-    size = path.stat().st_size
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as err:
-        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
-        if "unsupported global" in str(err).lower():
-            detail = next((line for line in lines if "Unsupported global" in line), lines[0])
-            raise CheckpointError(
-                f"{path}: refused: loading it needs unsafe unpickling (it holds Python objects "
-                f"beyond tensors and plain containers: {detail[:200]}). Checkpoints written by "
-                "this platform load with weights_only=True; do not load files you do not trust."
-            ) from None
-        detail = next((line for line in lines if "Unsupported" in line), lines[-1] if lines else "")
-        raise CheckpointError(
-            f"{path}: not a readable checkpoint ({size} bytes; corrupt or not a torch file: "
-            f"{detail[:200]})"
-        ) from None
-    except Exception as err:  # torch raises RuntimeError, EOFError, ValueError, ... for bad files
-        message = str(err).strip().splitlines()
-        raise CheckpointError(
-            f"{path}: cannot read the checkpoint ({size} bytes; truncated or corrupt?): "
-            f"{type(err).__name__}: {message[0] if message else ''}"
-        ) from None
-    if not isinstance(checkpoint, dict) or not {"state_dict", "pytorch-lightning_version"} <= set(
-        checkpoint
-    ):
-        keys = sorted(map(str, checkpoint))[:8] if isinstance(checkpoint, dict) else None
-        raise CheckpointError(
-            f"{path}: not a Lightning checkpoint (a {type(checkpoint).__name__}"
-            f"{f' with keys {keys}' if keys else ''}; expected state_dict, "
-            "pytorch-lightning_version, ...)"
-        )
-    hparams = checkpoint.get("hyper_parameters")
-    if not isinstance(hparams, dict) or not isinstance(hparams.get("net"), dict):
-        raise CheckpointError(
-            f"{path} holds no DTTDLitModule hyper_parameters (net, cdl, ...): not a "
-            "DTTDLitModule checkpoint of this platform"
-        )
-    return checkpoint
 
 
 def check_resume_config(path: str | Path, checkpoint: dict[str, Any], cfg: DictConfig) -> None:
@@ -638,16 +586,12 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                 f"checkpoint's hyperparameters ({_variant(trained_net)})"
             )
     output_dir = _prepare_run(cfg, EvalConfig)
-    module = DTTDLitModule(**{k: v for k, v in hparams.items() if k != "num_classes"})
-    module.output_dir = output_dir
-    module.run_info = {"tested_checkpoint": str(ckpt_path)}
     result: dict[str, Any] = {"output_dir": str(output_dir)}
     if cfg.get("frames_dir"):
         from dttd.lit.predict import predict_frames
 
-        num_classes = checkpoint.get("dttd", {}).get("num_classes") or hparams.get("num_classes")
-        module.build(int(num_classes))
-        module.load_state_dict(checkpoint["state_dict"])
+        module = load_module(ckpt_path, checkpoint)
+        module.output_dir = output_dir
         result["predictions"] = predict_frames(
             module,
             frames_dir=cfg.frames_dir,
@@ -663,6 +607,10 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
             extra_paths=[("predictions", str(output_dir / "predictions"))],
         )
         return result
+    # Lightning reads the weights itself (weights_only, after the DataModule sets the classes).
+    module = DTTDLitModule(**{k: v for k, v in hparams.items() if k != "num_classes"})
+    module.output_dir = output_dir
+    module.run_info = {"tested_checkpoint": str(ckpt_path)}
     dm = build_datamodule(cfg.data)
     loggers = _build_loggers(cfg, None)
     trainer = _make_trainer(cfg, [], loggers)

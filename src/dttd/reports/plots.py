@@ -223,15 +223,10 @@ def load_run_model(run_dir: str | os.PathLike, num_workers: int = 0) -> tuple[to
     import yaml
     from hydra.utils import instantiate
 
-    from dttd.lit.module import DTTDLitModule
+    from dttd.lit.checkpoint import load_module
 
     run = Path(run_dir)
-    ckpt = torch.load(_checkpoint(run), map_location="cpu", weights_only=False)
-    hparams = dict(ckpt["hyper_parameters"])
-    num_classes = (ckpt.get("dttd") or {}).get("num_classes") or hparams.get("num_classes")
-    module = DTTDLitModule(**{k: v for k, v in hparams.items() if k != "num_classes"})
-    module.build(int(num_classes))
-    module.load_state_dict(ckpt["state_dict"])
+    module = load_module(_checkpoint(run))
     data = yaml.safe_load((run / "config_resolved.yaml").read_text())["data"]
     data.update(num_workers=num_workers, persistent_workers=False, progress=False)
     dm = instantiate(data)

@@ -73,7 +73,9 @@ def print_summary(
     if test_summary is not None:
         model = test_summary["results"]["all"]
         baseline = test_summary.get("baseline", {}).get("all") if test_summary else None
-        table = Table(title="Test split, all objects pooled (AUC x100, rates in %, errors in deg and m)")
+        table = Table(
+            title="Test split, all objects pooled (AUC x100, rates in %, errors in deg and m)"
+        )
         table.add_column("figure")
         table.add_column("model", justify="right")
         if baseline:
