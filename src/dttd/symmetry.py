@@ -33,6 +33,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dttd.utils.io import atomic_write_text
+
 __all__ = [
     "BOP_CONTINUOUS_STEP",
     "ContinuousSymmetry",
@@ -259,10 +261,7 @@ def write_models_info(
         if info.family:
             entry["family"] = info.family
         out[str(int(obj_id))] = entry
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(_dump_compact(out) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    return atomic_write_text(path, _dump_compact(out) + "\n")
 
 
 def _dump_compact(data: Mapping) -> str:

@@ -26,6 +26,7 @@ from dttd.data.synthetic import (
 from dttd.data.synthetic.__main__ import main as cli_main
 from dttd.data.synthetic.render import camera_intrinsics, sample_scene
 from dttd.geometry import backproject_np
+from dttd.utils.io import temporary_path
 
 RELEASE_OBJECTS = {
     1: "mac_cheese_modified", 2: "tomato_can_modified", 3: "tuna_can_modified",
@@ -313,7 +314,7 @@ def test_resume_regenerates_only_incomplete_frames(tmp_path):
     for p in frame_paths(root, lost).values():
         p.unlink()
     frame_paths(root, crashed)["meta"].unlink()
-    stray = frame_paths(root, crashed)["depth"].with_name("00000_depth.png.tmp.png")
+    stray = temporary_path(frame_paths(root, crashed)["depth"])
     stray.write_bytes(b"half-written")
     assert not dataset_is_complete(root, cfg)
     generate_dataset(root, cfg, workers=2, progress=False)

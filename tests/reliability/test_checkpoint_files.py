@@ -133,11 +133,11 @@ def test_failed_write_keeps_previous_checkpoint(fault_case, tmp_path, monkeypatc
     target = tmp_path / "checkpoints" / "last.ckpt"
     io = AtomicCheckpointIO()
     io.save_checkpoint({"epoch": 0, "w": torch.ones(3)}, target)
-    stale = target.parent / ".last.ckpt.killed.tmp"
+    stale = target.parent / ".last.ckpt.killed.tmp.ckpt"
     stale.write_bytes(b"half")  # what a SIGKILL mid-write leaves
 
     def disk_full(obj, f, *args, **kwargs):
-        f.write(b"partial")
+        Path(f).write_bytes(b"partial")
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(torch, "save", disk_full)

@@ -120,7 +120,7 @@ def test_disk_fills_up_while_saving_a_checkpoint(fault_case, tmp_path, data_dir,
     def filling_disk(obj, f, *args, **kwargs):
         saves.append(obj.get("epoch") if isinstance(obj, dict) else None)
         if isinstance(obj, dict) and obj.get("epoch", 0) >= 1:  # the second epoch's checkpoint
-            f.write(b"\x00" * 1024)  # part of it lands on disk, then the disk is full
+            Path(f).write_bytes(b"\x00" * 1024)  # part of it lands on disk, then the disk is full
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return real_save(obj, f, *args, **kwargs)
 
@@ -138,7 +138,7 @@ def test_disk_fills_up_while_saving_a_checkpoint(fault_case, tmp_path, data_dir,
         intact = checkpoint.get("epoch") == 0 and "state_dict" in checkpoint
     except Exception as err:  # a truncated file: the atomic write did not hold
         intact, checkpoint = False, {"error": repr(err)}
-    leftovers = sorted(p.name for p in (out / "checkpoints").glob(".*.tmp"))
+    leftovers = sorted(p.name for p in (out / "checkpoints").glob(".*.tmp*"))
     fault_case.recovered(
         "disk: the epoch-1 checkpoint survives a full disk",
         intact and not leftovers,

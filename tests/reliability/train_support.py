@@ -99,4 +99,4 @@ def same_weights(a: dict, b: dict) -> bool:
 
 
 def stray_temporaries(run_dir: Path) -> list[Path]:
-    return sorted((Path(run_dir) / "checkpoints").glob(".*.tmp"))
+    return sorted((Path(run_dir) / "checkpoints").glob(".*.tmp*"))

@@ -62,6 +62,7 @@ from dttd.data.instances import (
 )
 from dttd.data.object_info import listed_symmetric
 from dttd.symmetry import ObjectInfo, write_models_info
+from dttd.utils.io import atomic_path, temporary_path
 
 __all__ = [
     "MODELS_INFO",
@@ -101,7 +102,7 @@ def frame_is_complete(root: str | os.PathLike, frame: str) -> bool:
 
 
 def _atomic_image(path: Path, image: np.ndarray, params: list[int] | None = None) -> Path:
-    tmp = path.with_name(path.name + ".tmp" + path.suffix)
+    tmp = temporary_path(path)
     if not cv2.imwrite(str(tmp), image, params or []):
         raise OSError(f"could not write image {tmp}")
     return tmp
@@ -175,7 +176,7 @@ def write_frame(
     }
     if extra_meta:
         meta.update(extra_meta)
-    tmp_meta = paths["meta"].with_name(paths["meta"].name + ".tmp")
+    tmp_meta = temporary_path(paths["meta"])
     tmp_meta.write_text(json.dumps(meta, indent=1))
     for tmp, final in pending:
         os.replace(tmp, final)
@@ -185,10 +186,8 @@ def write_frame(
 def write_object_points(root: str | os.PathLike, name: str, points: np.ndarray) -> Path:
     """Write ``root/objects/<name>/points.xyz`` from ``(M, 3)`` object-frame points (metres)."""
     path = Path(root) / "objects" / name / "points.xyz"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    np.savetxt(tmp, np.asarray(points, dtype=np.float64), fmt="%.6f")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        np.savetxt(tmp, np.asarray(points, dtype=np.float64), fmt="%.6f")
     return path
 
 

@@ -58,6 +58,7 @@ import torch
 from tqdm.auto import tqdm
 
 from dttd.geometry import backproject_np, is_rotation_np
+from dttd.utils.io import atomic_write_text
 
 __all__ = [
     "IMAGENET_MEAN",
@@ -841,12 +842,9 @@ class InstanceDataset(torch.utils.data.Dataset, abc.ABC):
     @staticmethod
     def _save_index(path: Path, records: list[InstanceRecord], skipped: dict[str, int]) -> None:
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-            tmp.write_text(
-                json.dumps({"records": [asdict(r) for r in records], "skipped": skipped})
+            atomic_write_text(
+                path, json.dumps({"records": [asdict(r) for r in records], "skipped": skipped})
             )
-            os.replace(tmp, path)
         except OSError as e:  # a read-only dataset: keep the index in memory only
             log.info("index cache not written (%s)", e)
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import logging
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Literal
@@ -18,13 +17,13 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 from lightning.pytorch.utilities import rank_zero_info
 
 from dttd.lit.schedule import WarmupCosineLR
+from dttd.utils.io import atomic_path, atomic_write_text, remove_temporaries
 
 __all__ = [
     "AtomicCheckpointIO",
     "DenseFusionDecay",
     "LearningCurve",
     "TextProgress",
-    "remove_stale_temporaries",
 ]
 
 
@@ -250,35 +249,28 @@ class LearningCurve(pl.Callback):
         writer = csv.DictWriter(buf, fieldnames=["minutes", "epoch", "step", *self.keys])
         writer.writeheader()
         writer.writerows(self.rows)
-        _atomic_text(csv_path, buf.getvalue())
+        atomic_write_text(csv_path, buf.getvalue())
         try:
             from dttd.metrics.plot import plot_learning_curve
 
             fig = plot_learning_curve(self.rows)
             png = self.dirpath / "learning_curve.png"
-            tmp = png.with_name(".learning_curve.tmp.png")
-            fig.savefig(tmp, dpi=110, bbox_inches="tight")
-            os.replace(tmp, png)
+            with atomic_path(png) as tmp:
+                fig.savefig(tmp, dpi=110, bbox_inches="tight")
             return csv_path, png
         except Exception as err:  # the figure is a convenience; the CSV holds the data
             logging.getLogger(__name__).warning("learning-curve figure failed: %s", err)
             return csv_path, None
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 class AtomicCheckpointIO(TorchCheckpointIO):
     """Write checkpoints atomically and read them with ``weights_only=True``.
 
-    A save goes to a temporary file in the target's directory (``.last.ckpt.<random>.tmp``), is
-    flushed and fsynced, renamed over the target with ``os.replace`` and the directory is fsynced:
-    an interrupted save (SIGKILL, full disk, pre-emption) leaves the previous ``last.ckpt`` intact.
-    The temporary files of saves that were killed are removed by the next save of the same target.
+    A save goes to a temporary file in the target's directory (``.last.ckpt.<pid>.tmp.ckpt``,
+    :func:`dttd.utils.io.atomic_path`), is fsynced, renamed over the target with ``os.replace``
+    and the directory is fsynced: an interrupted save (SIGKILL, full disk, pre-emption) leaves the
+    previous ``last.ckpt`` intact. The temporary files of saves that were killed are removed by
+    the next save of the same target.
     (Reading is ``dttd.lit.checkpoint.read_checkpoint``: ``weights_only`` and checks with clear errors.)
     """
 
@@ -292,45 +284,6 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             super().save_checkpoint(checkpoint, path)
             return
         target = Path(path)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        remove_stale_temporaries(target)
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-        try:
-            os.fchmod(fd, 0o666 & ~_umask())  # mkstemp creates 0600; a checkpoint is a normal file
-            with os.fdopen(fd, "wb") as f:
-                torch.save(checkpoint, f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        _fsync_dir(target.parent)
-
-
-def remove_stale_temporaries(target: Path) -> list[Path]:
-    """Delete the temporary files that killed saves of ``target`` left behind; return them."""
-    stale = sorted(target.parent.glob(f".{target.name}.*.tmp"))
-    for path in stale:
-        path.unlink(missing_ok=True)
-    return stale
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _fsync_dir(directory: Path) -> None:
-    """Make a rename in ``directory`` durable (a no-op where directories cannot be opened)."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+        remove_temporaries(target)
+        with atomic_path(target, fsync=True) as tmp:
+            torch.save(checkpoint, tmp)

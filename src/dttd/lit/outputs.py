@@ -11,7 +11,6 @@ import csv
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -19,6 +18,7 @@ from typing import Any
 import torch
 
 from dttd.metrics.spec import metric, table_keys
+from dttd.utils.io import atomic_write_text
 
 __all__ = [
     "COLUMNS",
@@ -120,13 +120,6 @@ def comparison_markdown(
     return _markdown_table(headers, body)
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def write_test_outputs(
     out_dir: str | os.PathLike,
     *,
@@ -153,13 +146,13 @@ def write_test_outputs(
         }
     metrics["run"] = to_builtin(dict(run_info or {}))
     paths["metrics"] = out / "metrics.json"
-    _atomic_write_text(paths["metrics"], json.dumps(metrics, indent=2, allow_nan=False) + "\n")
+    atomic_write_text(paths["metrics"], json.dumps(metrics, indent=2, allow_nan=False) + "\n")
 
     rows = per_object_rows(results)
     paths["per_object_json"] = out / "per_object.json"
-    _atomic_write_text(paths["per_object_json"], json.dumps(rows, indent=2) + "\n")
+    atomic_write_text(paths["per_object_json"], json.dumps(rows, indent=2) + "\n")
     paths["per_object_md"] = out / "per_object.md"
-    _atomic_write_text(paths["per_object_md"], per_object_markdown(rows))
+    atomic_write_text(paths["per_object_md"], per_object_markdown(rows))
     paths["per_object_csv"] = out / "per_object.csv"
     with open(paths["per_object_csv"], "w", newline="", encoding="utf-8") as f:
         writer = csv.DictWriter(f, fieldnames=["object", *(k for k, _ in COLUMNS)])
@@ -187,9 +180,7 @@ def write_test_outputs(
 
     if baseline is not None:
         paths["comparison"] = out / "comparison.md"
-        _atomic_write_text(
-            paths["comparison"], comparison_markdown(results["all"], baseline["all"])
-        )
+        atomic_write_text(paths["comparison"], comparison_markdown(results["all"], baseline["all"]))
     if figure is not None:
         paths["accuracy_curve"] = out / "accuracy_curve.png"
         figure.savefig(paths["accuracy_curve"], dpi=120, bbox_inches="tight")

@@ -36,6 +36,8 @@ from typing import Any
 
 import yaml
 
+from dttd.utils.io import atomic_write_text
+
 __all__ = [
     "SCALES",
     "Job",
@@ -498,10 +500,7 @@ def _read_record(d: Path) -> dict:
 
 
 def _write_record(d: Path, record: Mapping[str, Any]) -> None:
-    d.mkdir(parents=True, exist_ok=True)
-    tmp = d / ".job.json.tmp"
-    tmp.write_text(json.dumps(record, indent=2) + "\n")
-    os.replace(tmp, d / "job.json")
+    atomic_write_text(d / "job.json", json.dumps(record, indent=2) + "\n")
 
 
 # --------------------------------------------------------------------------------------------

@@ -30,6 +30,7 @@ from dttd.reports.published import (
     published_row,
 )
 from dttd.reports.sweep import Job, JobStatus, SweepSpec, job_dir, job_status
+from dttd.utils.io import atomic_write_text
 
 __all__ = [
     "JobResult",
@@ -566,11 +567,7 @@ def per_object_csv(t: PerObjectTable) -> str:
 # Files
 # --------------------------------------------------------------------------------------------
 def _write(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    return atomic_write_text(path, text)
 
 
 def write_table_files(

@@ -35,6 +35,7 @@ from dttd.data.dttd_mobile import (
     write_objectids,
     write_split,
 )
+from dttd.utils.io import atomic_path, atomic_write_text, remove_temporaries
 
 from .lidar_noise import LidarNoiseConfig, apply_lidar_noise
 from .objects import OBJECTS, TEXTURE_STYLES, build_object_mesh, object_info, sample_cad_points
@@ -185,9 +186,8 @@ def _write_objects(root: Path, cfg: SyntheticConfig) -> None:
         points[obj_id] = sample_cad_points(obj_id, cfg.num_cad_points)
         write_object_points(root, name, points[obj_id])
         mesh_path = root / "objects" / name / "textured.ply"
-        tmp = mesh_path.with_name("textured.tmp.ply")
-        build_object_mesh(obj_id, cfg.texture_style).export(tmp)
-        os.replace(tmp, mesh_path)
+        with atomic_path(mesh_path) as tmp:
+            build_object_mesh(obj_id, cfg.texture_style).export(tmp)
     infos = {i: object_info(i, cfg.texture_style) for i in cfg.object_ids}
     write_models_info_file(root, infos, points)
     write_objectids(root, {i: OBJECTS[i].name for i in cfg.object_ids})
@@ -199,8 +199,7 @@ def _remove_partial_files(root: Path, frames: list[str]) -> None:
         if frame_is_complete(root, frame):
             continue
         for path in frame_paths(root, frame).values():
-            for tmp in path.parent.glob(path.name + ".tmp*"):
-                tmp.unlink()
+            remove_temporaries(path)
 
 
 def dataset_is_complete(root: str | os.PathLike, cfg: SyntheticConfig) -> bool:
@@ -237,10 +236,7 @@ def _check_root(root: Path, digest: str) -> None:
 def _write_generator_config(root: Path, cfg: SyntheticConfig, complete: bool) -> None:
     info = {"generator_version": GENERATOR_VERSION, "config_hash": config_hash(cfg),
             "complete": complete, "config": cfg.to_dict()}  # fmt: skip
-    path = root / "generator_config.json"
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(info, indent=1, sort_keys=True))
-    os.replace(tmp, path)
+    atomic_write_text(root / "generator_config.json", json.dumps(info, indent=1, sort_keys=True))
 
 
 def _worker(args: tuple) -> int:
