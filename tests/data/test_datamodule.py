@@ -107,12 +107,20 @@ def test_synthetic_incomplete_dataset_is_regenerated(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("name", ["synthetic", "dttd_mobile", "ycb_video"])
 def test_hydra_configs_match_constructor(name, tmp_path, monkeypatch, dttd_tree, ycb_tree):
-    cfg = OmegaConf.load(CONF / f"{name}.yaml")
-    params = inspect.signature(DTTDDataModule.__init__).parameters
-    assert set(cfg) - {"_target_"} == set(params) - {"self"}
+    from hydra import compose, initialize_config_dir
+
+    import dttd.lit.config  # noqa: F401  (registers the config schemas)
+
     monkeypatch.setenv("DTTD_MOBILE_ROOT", str(dttd_tree))
     monkeypatch.setenv("YCB_VIDEO_ROOT", str(ycb_tree))
-    root = OmegaConf.create({"paths": {"data_dir": str(tmp_path)}, "data": cfg})
+    with initialize_config_dir(config_dir=str(CONF.parent), version_base="1.3"):
+        composed = compose("train", overrides=[f"data={name}", f"paths.data_dir={tmp_path}"])
+    cfg = composed.data  # conf/data/<name>.yaml on top of conf/data/default.yaml
+    params = inspect.signature(DTTDDataModule.__init__).parameters
+    assert set(cfg) - {"_target_"} == set(params) - {"self"}
+    root = OmegaConf.create(
+        {"paths": {"data_dir": str(tmp_path)}, "data": OmegaConf.to_container(cfg)}
+    )
     if name == "ycb_video":
         root.data.train_split = "train_list.txt"
     dm = instantiate(root.data)

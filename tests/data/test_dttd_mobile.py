@@ -12,7 +12,7 @@ from torch.utils.data import DataLoader, default_collate
 
 from dttd.data import DatasetError, DTTDMobileDataset, validate_sample
 from dttd.data.dttd_mobile import frame_paths
-from dttd.data.instances import IMAGENET_MEAN, IMAGENET_STD
+from dttd.data.transforms import IMAGENET_MEAN, IMAGENET_STD
 from dttd.geometry import transform_points
 
 TRAIN = "config/train_data_list.txt"

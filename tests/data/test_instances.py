@@ -8,22 +8,24 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dttd.data.instances import (
-    IMAGENET_MEAN,
-    IMAGENET_STD,
-    CropData,
+from dttd.data.checks import (
     DatasetError,
     check_depth_units,
     check_pose,
+    file_looks_complete,
+    load_points_xyz,
+    read_image,
+)
+from dttd.data.transforms import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    CropData,
     choose_in_resized,
     color_jitter,
     crop_box,
     depth_add,
-    file_looks_complete,
-    load_points_xyz,
     mask_bbox,
     normalize_rgb,
-    read_image,
     sample_points,
     subset_model_points,
 )

@@ -9,8 +9,8 @@ import shutil
 import numpy as np
 import pytest
 
+from dttd.data.checks import DatasetError
 from dttd.data.dttd_mobile import MODELS_INFO, DTTDMobileDataset, write_models_info_file
-from dttd.data.instances import DatasetError
 from dttd.data.synthetic import generate_dataset
 from dttd.data.synthetic.objects import OBJECTS, object_info
 from dttd.data.ycb_video import YCBVideoDataset

@@ -202,9 +202,9 @@ def test_tabletop_scenes_carry_less_depth_error_than_the_mix():
 
 
 def test_depth_add_agrees_with_the_loaders(box_and_marker):
-    instances = pytest.importorskip("dttd.data.instances")
+    transforms = pytest.importorskip("dttd.data.transforms")
     r = box_and_marker
     out = noisy(r, 0, strength=1.0)
     for k in (BOX, MARKER):
         ours = depth_add(out.depth, r.depth, r.label == k)
-        assert instances.depth_add(out.depth, r.depth, r.label == k) == pytest.approx(ours)
+        assert transforms.depth_add(out.depth, r.depth, r.label == k) == pytest.approx(ours)

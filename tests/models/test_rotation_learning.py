@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 import torch
 
-from dttd.data.instances import CropData, build_sample, crop_box, mask_bbox
 from dttd.data.synthetic.objects import build_object_mesh, sample_cad_points, shape_symmetries
 from dttd.data.synthetic.render import Background, Scene, camera_intrinsics, render_scene
+from dttd.data.transforms import CropData, build_sample, crop_box, mask_bbox
 from dttd.geometry import pose_matrix_np
 from dttd.metrics.functional import rotation_error_deg, rotation_error_sym_deg
 from dttd.models import DTTDNet, PoseLoss

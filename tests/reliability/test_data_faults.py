@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 from dttd.data import DatasetError
 from dttd.data.dttd_mobile import write_frame
-from dttd.data.instances import CropData, build_sample
+from dttd.data.transforms import CropData, build_sample
 from dttd.geometry import is_rotation_np
 
 from .data_fixtures import (

@@ -1,7 +1,7 @@
 """Datasets of object instances (DTTD-Mobile, YCB-Video, synthetic) and the DataModule."""
 
+from dttd.data.checks import DatasetError
 from dttd.data.dttd_mobile import DTTDMobileDataset
-from dttd.data.instances import DatasetError
 from dttd.data.sample import SAMPLE_KEYS, Sample, validate_sample
 from dttd.data.ycb_video import YCBVideoDataset
 

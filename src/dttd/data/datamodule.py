@@ -24,43 +24,21 @@ from pathlib import Path
 import lightning as L
 import numpy as np
 import torch
+import torch.distributed as dist
+from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
 from torch.utils.data import DataLoader, Dataset, Subset
 
-from dttd.data.dttd_mobile import DTTDMobileDataset
-from dttd.data.instances import DatasetError, InstanceDataset
-from dttd.data.ycb_video import YCBVideoDataset
+from dttd.data.checks import DatasetError
+from dttd.data.instances import DatasetOptions, InstanceDataset
+from dttd.data.sources import SOURCES, get_source, synthetic_dataset_dir
 
 __all__ = [
-    "DEFAULT_SPLITS",
-    "ROOT_ENV_VARS",
     "DTTDDataModule",
     "frame_subset",
     "synthetic_complete",
 ]
 
 log = logging.getLogger(__name__)
-
-SOURCES = ("synthetic", "dttd_mobile", "ycb_video")
-# Split files per source, relative to the root; None = a subset of the test list.
-DEFAULT_SPLITS = {
-    "synthetic": {
-        "train": "config/train_data_list.txt",
-        "val": "config/val_data_list.txt",
-        "test": "config/test_data_list.txt",
-    },
-    "dttd_mobile": {
-        "train": "config/train_data_list.txt",
-        "val": None,
-        "test": "config/test_data_list.txt",
-    },
-    "ycb_video": {"train": "image_sets/train.txt", "val": None, "test": "image_sets/keyframe.txt"},
-}
-ROOT_ENV_VARS = {"dttd_mobile": "DTTD_MOBILE_ROOT", "ycb_video": "YCB_VIDEO_ROOT"}
-# Directories a release tree must hold (any one of each tuple), checked before any work.
-REQUIRED_LAYOUT = {
-    "dttd_mobile": (("data",), ("config",)),
-    "ycb_video": (("data", "data_syn"),),
-}
 
 
 def synthetic_complete(root: Path) -> bool:
@@ -96,7 +74,7 @@ class DTTDDataModule(L.LightningDataModule):
         synthetic: :class:`~dttd.data.synthetic.SyntheticConfig` fields (``synthetic`` only).
         generator_workers: processes for the generator.
         train_split, val_split, test_split: split files (absolute or relative to the root);
-            ``None`` = the source's default (:data:`DEFAULT_SPLITS`). A ``val_split`` of
+            ``None`` = the source's default (:data:`dttd.data.sources.SOURCES`). A ``val_split`` of
             ``None`` where the source has no validation list = ``val_size`` test frames.
         val_size: number of test frames in that validation subset.
         val_seed: seed of that subset.
@@ -146,36 +124,36 @@ class DTTDDataModule(L.LightningDataModule):
         progress: bool = True,
     ) -> None:
         super().__init__()
-        if source not in SOURCES:
-            raise ValueError(f"data.source must be one of {SOURCES}, got {source!r}")
-        self.source = source
+        spec = get_source(source)
+        self.source, self.spec = source, spec
         self.synthetic_config = dict(_to_container(synthetic) or {})
-        if source != "synthetic" and self.synthetic_config:
+        if not spec.generated and self.synthetic_config:
             raise ValueError(f"data.synthetic is only used with source='synthetic', not {source!r}")
         if mask_source not in ("gt", "posecnn"):
             raise ValueError(f"data.mask_source must be 'gt' or 'posecnn', got {mask_source!r}")
-        if mask_source == "posecnn" and source != "ycb_video":
-            raise ValueError("data.mask_source='posecnn' needs source='ycb_video'")
+        if mask_source == "posecnn" and "mask_source" not in spec.options:
+            takes = [name for name, other in SOURCES.items() if "mask_source" in other.options]
+            raise ValueError(f"data.mask_source='posecnn' needs source={' or '.join(takes)}")
         self.data_dir = Path(data_dir)
         self.root = Path(root) if root not in (None, "") else None
-        if source in ROOT_ENV_VARS and (self.root is None or not self.root.is_dir()):
+        if spec.root_env_var and (self.root is None or not self.root.is_dir()):
             raise DatasetError(
                 f"{source} root {self.root if self.root else '(not set)'} is not a directory: "
                 f"set data.root=/path/to/{source} on the command line or the environment "
-                f"variable {ROOT_ENV_VARS[source]}"
+                f"variable {spec.root_env_var}"
             )
-        if source in REQUIRED_LAYOUT:
-            for options in REQUIRED_LAYOUT[source]:
-                if not any((self.root / d).is_dir() for d in options):
-                    raise DatasetError(
-                        f"{self.root}: not a {source} tree: it has no "
-                        f"{' or '.join(d + '/' for d in options)} directory (data.root should "
-                        f"point at the release's top folder; see docs/REFERENCE.md section 2)"
-                    )
+        for options in spec.required_layout:
+            assert self.root is not None
+            if not any((self.root / d).is_dir() for d in options):
+                raise DatasetError(
+                    f"{self.root}: not a {source} tree: it has no "
+                    f"{' or '.join(d + '/' for d in options)} directory (data.root should "
+                    f"point at the release's top folder; see docs/REFERENCE.md section 2)"
+                )
         self.splits = {
-            "train": train_split or DEFAULT_SPLITS[source]["train"],
-            "val": val_split or DEFAULT_SPLITS[source]["val"],
-            "test": test_split or DEFAULT_SPLITS[source]["test"],
+            "train": train_split or spec.splits["train"],
+            "val": val_split or spec.splits["val"],
+            "test": test_split or spec.splits["test"],
         }
         self.generator_workers = int(generator_workers)
         self.val_size = int(val_size)
@@ -189,17 +167,17 @@ class DTTDDataModule(L.LightningDataModule):
         self.drop_last = bool(drop_last)
         self.progress = bool(progress)
         self.augment = bool(augment)
-        self.dataset_options = {
-            "num_points": int(num_points),
-            "crop_size": int(crop_size),
-            "num_model_points": int(num_model_points),
-            "min_valid_pixels": int(min_valid_pixels),
-            "seed": int(seed),
-            "cache_crops": cache_crops,
-            "index_cache": bool(index_cache),
-            "progress": bool(progress),
-            "symmetric_classes": None if symmetric_classes is None else list(symmetric_classes),
-        }
+        self.dataset_options = DatasetOptions(
+            num_points=int(num_points),
+            crop_size=int(crop_size),
+            num_model_points=int(num_model_points),
+            min_valid_pixels=int(min_valid_pixels),
+            seed=int(seed),
+            cache_crops=cache_crops,
+            index_cache=bool(index_cache),
+            progress=bool(progress),
+            symmetric_classes=None if symmetric_classes is None else tuple(symmetric_classes),
+        )
         self.train_dataset: Dataset | None = None
         self.val_dataset: Dataset | None = None
         self.test_dataset: Dataset | None = None
@@ -211,14 +189,11 @@ class DTTDDataModule(L.LightningDataModule):
         """``<data_dir>/synthetic-<config_hash>`` (or ``root`` when given)."""
         if self.root is not None:
             return self.root
-        from dttd.data.synthetic import SyntheticConfig, config_hash
-
-        cfg = SyntheticConfig.from_dict(self.synthetic_config)
-        return self.data_dir / f"synthetic-{config_hash(cfg)}"
+        return synthetic_dataset_dir(self.data_dir, self.synthetic_config)
 
     def prepare_data(self) -> None:
         """Generate the synthetic dataset when it is not complete yet (rank 0 only)."""
-        if self.source != "synthetic":
+        if not self.spec.generated:
             return
         root = self.synthetic_root()
         if synthetic_complete(root):
@@ -239,19 +214,19 @@ class DTTDDataModule(L.LightningDataModule):
     # -- datasets -----------------------------------------------------------------------------
 
     def _dataset_root(self) -> Path:
-        if self.source == "synthetic":
+        if self.spec.generated:
             root = self.synthetic_root()
             if not synthetic_complete(root):
                 raise DatasetError(f"{root}: synthetic dataset missing; call prepare_data() first")
             return root
+        assert self.root is not None  # checked in __init__
         return self.root
 
     def _make(self, split: str, *, augment: bool, mask_source: str = "gt") -> InstanceDataset:
-        root = self._dataset_root()
-        kwargs = dict(self.dataset_options, augment=augment)
-        if self.source == "ycb_video":
-            return YCBVideoDataset(root, split, mask_source=mask_source, **kwargs)
-        return DTTDMobileDataset(root, split, **kwargs)
+        extra = {"mask_source": mask_source} if "mask_source" in self.spec.options else {}
+        options = DatasetOptions.of(self.dataset_options, augment=augment)
+        dataset_class = self.spec.dataset_class()
+        return dataset_class(self._dataset_root(), split, options=options, **extra)
 
     def setup(self, stage: str | None = None) -> None:
         """Build the datasets ``stage`` needs (``fit``, ``validate``, ``test``, ``predict`` or
@@ -281,12 +256,7 @@ class DTTDDataModule(L.LightningDataModule):
 
     def _check_splits(self, train: bool, val: bool, test: bool) -> None:
         """Every split file the stage needs must exist before any dataset is indexed."""
-        if self.source == "synthetic":
-            root = self.synthetic_root()
-            if not synthetic_complete(root):
-                raise DatasetError(f"{root}: synthetic dataset missing; call prepare_data() first")
-        else:
-            root = self.root
+        root = self._dataset_root()
         needed = []
         if train and self.train_dataset is None:
             needed.append(("train", self.splits["train"]))
@@ -333,12 +303,24 @@ class DTTDDataModule(L.LightningDataModule):
     # -- loaders ------------------------------------------------------------------------------
 
     def _loader(self, dataset: Dataset | None, *, train: bool) -> DataLoader:
+        """Under DDP, evaluation splits without padding: Lightning's DistributedSampler would
+        pad the last ranks with duplicates of the first samples, which changes pooled metrics;
+        the unrepeated sampler evaluates every instance exactly once (ranks may get one batch
+        fewer; the module never synchronises per step in evaluation)."""
         if dataset is None:
             raise RuntimeError("DTTDDataModule: dataset not built; call setup() with its stage")
+        sampler = None
+        if not train and dist.is_available() and dist.is_initialized():
+            if dist.get_world_size() > 1:
+                sampler = UnrepeatedDistributedSampler(
+                    dataset, num_replicas=dist.get_world_size(), rank=dist.get_rank(),
+                    shuffle=False,
+                )  # fmt: skip
         return DataLoader(
             dataset,
             batch_size=self.batch_size if train else self.eval_batch_size,
             shuffle=train,
+            sampler=sampler,
             drop_last=self.drop_last and train,
             num_workers=self.num_workers,
             pin_memory=self.pin_memory,

@@ -21,8 +21,8 @@ Extras this project writes beside a frame (the release has none; readers ignore 
 Frames are written atomically: every file goes to a temporary name first and the meta file is
 renamed into place last, so a frame whose ``_meta.json`` exists is complete.
 
-The reader validates every frame when it builds its index (see :mod:`dttd.data.instances` for
-the full list): a bad file raises :class:`~dttd.data.instances.DatasetError` naming it. Units:
+The reader validates every frame when it builds its index (see :mod:`dttd.data.checks` for
+the full list): a bad file raises :class:`~dttd.data.checks.DatasetError` naming it. Units:
 depth PNGs hold millimetres; a depth image whose values are all below 10 (metres stored as
 integers) or whose median under an object is more than 10x off the pose's ``z`` (3x for every
 object of a frame at once: tenths of a millimetre, centimetres) is refused.
@@ -33,34 +33,34 @@ from __future__ import annotations
 import csv
 import json
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 import torch
 
-from dttd.data.instances import (
-    CropData,
+from dttd.data.checks import (
     DatasetError,
-    InstanceDataset,
-    InstanceRecord,
     check_depth_units,
     check_frame_depth_units,
     check_pose,
     check_raw_depth_units,
-    crop_box,
-    depth_add,
     find_objects_file,
     image_header,
-    label_ids,
     load_points_xyz,
-    mask_bbox,
     read_image,
     resolve_split,
+)
+from dttd.data.instances import (
+    DatasetOptions,
+    InstanceDataset,
+    InstanceRecord,
     resolve_symmetric,
 )
 from dttd.data.object_info import listed_symmetric
+from dttd.data.transforms import CropData, crop_box, depth_add, label_ids, mask_bbox
 from dttd.symmetry import ObjectInfo, write_models_info
 from dttd.utils.io import atomic_path, temporary_path
 
@@ -314,25 +314,11 @@ class DTTDMobileDataset(InstanceDataset):
             (e.g. ``"config/train_data_list.txt"``).
         objects_file: ``objectids.csv``; default: next to the split file, else
             ``root/config/objectids.csv``.
-        num_points: N sampled points per instance.
-        crop_size: S, side of the resized crop.
-        num_model_points: M model points in ``model_points``/``target`` (a fixed seeded
-            subset per class); ``eval_model_points`` keeps the full sets.
-        augment: colour jitter + shared random translation (training only).
-        min_valid_pixels: instances with fewer ``mask & depth > 0`` pixels are skipped at
-            index time (counted in ``skipped["too_few_valid_pixels"]``).
-        seed: seeds the model point subsets and the evaluation sampling.
-        symmetric_classes: override of the ADD-S classes (0-based indices or names); default:
-            the classes with appearance symmetries in ``objects/models_info.json`` (none for the
-            DTTD-Mobile release, which has no such file).
-        cache_crops: ``"none"``, ``"lazy"`` (fill an in-RAM crop cache on first use; ``True``)
-            or ``"preload"`` (decode every crop now, shared with forked workers).
-        index_cache: keep the instance index in ``root/.dttd_cache/`` keyed by the split
-            content and the index options (skipped silently if ``root`` is read-only).
-        index_workers: threads decoding labels and depth while indexing.
-        progress: show progress bars for large indexes and preloads.
-        translation_noise: half-width (metres) of the training translation augmentation.
-        color_jitter: brightness, contrast, saturation, hue of the training colour jitter.
+        options: the options every format shares (:class:`~dttd.data.instances.DatasetOptions`);
+            keyword arguments (``num_points=...``) replace single fields. The default
+            ``symmetric_classes`` are the classes with appearance symmetries in
+            ``objects/models_info.json`` (none for the DTTD-Mobile release, which has no such
+            file).
 
     Instances are the objects listed in a frame's meta ``objects`` that appear in its label.
     ``depth_add`` is measured against ``_depth_clean.png`` where present (synthetic frames),
@@ -345,37 +331,13 @@ class DTTDMobileDataset(InstanceDataset):
         split_file: str | os.PathLike,
         *,
         objects_file: str | os.PathLike | None = None,
-        num_points: int = 1000,
-        crop_size: int = 160,
-        num_model_points: int = 500,
-        augment: bool = False,
-        min_valid_pixels: int = 50,
-        seed: int = 0,
-        symmetric_classes: Sequence[int | str] | None = None,
-        cache_crops: bool | str = "none",
-        index_cache: bool = True,
-        index_workers: int = 2,
-        progress: bool = True,
-        translation_noise: float = 0.02,
-        color_jitter: Sequence[float] = (0.2, 0.2, 0.2, 0.05),
+        options: DatasetOptions | None = None,
+        **option_overrides: Any,
     ) -> None:
         self.root = Path(root)
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: DTTD-Mobile root is not a directory")
-        self._init_options(
-            num_points=num_points,
-            crop_size=crop_size,
-            num_model_points=num_model_points,
-            augment=augment,
-            min_valid_pixels=min_valid_pixels,
-            seed=seed,
-            cache_crops=cache_crops,
-            index_cache=index_cache,
-            index_workers=index_workers,
-            progress=progress,
-            translation_noise=translation_noise,
-            color_jitter=color_jitter,
-        )
+        self._set_options(DatasetOptions.of(options, **option_overrides))
         split_path, self.frames = resolve_split(self.root, split_file)
         self.objects_file = find_objects_file(
             self.root, split_path, "objectids.csv", "config/objectids.csv", objects_file
@@ -391,7 +353,8 @@ class DTTDMobileDataset(InstanceDataset):
         self.object_info_source = (self.root / MODELS_INFO, [])
         default = listed_symmetric(self.root / MODELS_INFO, self.class_names)
         self.symmetric_classes = resolve_symmetric(
-            symmetric_classes, [self.class_names[c] for c in default], self.class_names
+            self.options.symmetric_classes, [self.class_names[c] for c in default],
+            self.class_names,
         )
         self._build(split_path, (self.objects_file,))
 

@@ -1,43 +1,17 @@
-"""Per-instance processing shared by every dataset format (docs/REFERENCE.md section 1 step 1).
+"""The dataset base every format subclasses: options, the instance index and its cache.
 
-One object instance of one frame becomes one :class:`~dttd.data.sample.Sample`:
+A format (:mod:`dttd.data.dttd_mobile`, :mod:`dttd.data.ycb_video`) reads its files with the
+checks of :mod:`dttd.data.checks` and turns instances into samples with
+:mod:`dttd.data.transforms`; :class:`InstanceDataset` indexes the split once (the index is cached
+under ``root/.dttd_cache/``, keyed by the split content, the index options and the
+modification times of the files it was built from, so an edited frame is re-indexed) and serves
+:class:`~dttd.data.sample.Sample` dicts. :class:`DatasetOptions` holds the options every format
+shares.
 
-1. bounding box of the mask, enlarged with the official crop rule (:func:`crop_box`);
-2. the colour crop resized to a fixed ``S x S`` (:func:`resize_crop`) so that batches stack;
-3. ``N`` pixels sampled from ``mask & depth > 0`` (with replacement when fewer exist), back-
-   projected at FULL resolution into camera-frame points (:func:`sample_points`);
-4. ``choose`` = flat indices of those pixels in the RESIZED crop (:func:`choose_in_resized`);
-5. ImageNet normalisation; optional colour jitter and a shared random translation (training).
-
-Everything here is a pure function of arrays; the dataset classes do the file reading.
-
-Input validation (what a bad file gives). Every check runs when the instance index is built,
-before any training step, and raises :class:`DatasetError` whose message starts with the path
-of the offending file (and names the object where there is one):
-
-- missing, empty or truncated files (PNG without ``IEND``, JPEG without its end-of-image marker,
-  JSON / MAT that do not parse, text that is not UTF-8);
-- images of the wrong dtype, channel count or size (colour, depth and label must agree; the
-  colour size is read from its header, so indexing does not decode it);
-- meta files with missing keys or values of the wrong type or shape;
-- poses that are not rigid: a non-finite entry, ``R`` not orthonormal or ``det(R) != 1``
-  (tolerance 1e-3), a 4x4 whose last row is not ``0 0 0 1``, an object behind the camera;
-- wrong units (plausibility checks that no real frame of either format can trip):
-  a depth image whose largest raw value is below 10 (at most 10 mm in DTTD-Mobile, 1 mm in
-  YCB-Video: depth stored in metres), a median depth under an object's mask more than 10x off
-  the pose's ``z`` (millimetres vs metres, a translation in mm), in a frame of two or more
-  objects every object's depth more than 3x off its ``z`` on the side LiDAR noise cannot move
-  (a factor of 10: a wrong ``factor_depth``, centimetres; see
-  :func:`check_frame_depth_units`), and model points with a coordinate beyond 5 m
-  (``points.xyz`` in millimetres);
-- a split line naming a frame that does not exist; an index with no usable instance at all.
-
-What is skipped instead, counted in ``dataset.skipped`` (reason -> count) and logged as a
-warning: instances with fewer than ``min_valid_pixels`` pixels of ``mask & depth > 0`` (an object
-with no valid pixels), and (DTTD-Mobile) objects present in the label but not listed in the meta
-``objects``. Depth pixels that are 0 or non-finite are "no measurement" everywhere: they are never
-sampled (no NaN point can come out) and never enter depth-ADD. A cached index is keyed by the
-modification times of the files it was built from, so an edited frame is re-indexed.
+What is skipped instead of raising, counted in ``dataset.skipped`` (reason -> count) and logged
+as a warning: instances with fewer than ``min_valid_pixels`` pixels of ``mask & depth > 0`` (an
+object with no valid pixels), and (DTTD-Mobile) objects present in the label but not listed in
+the meta ``objects``.
 """
 
 from __future__ import annotations
@@ -52,570 +26,96 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from dttd.geometry import backproject_np, is_rotation_np
+from dttd.data.checks import DatasetError
+from dttd.data.transforms import CropData, build_sample, placeholder_sample, subset_model_points
 from dttd.utils.io import atomic_write_text
 
 __all__ = [
-    "IMAGENET_MEAN",
-    "IMAGENET_STD",
-    "CropData",
-    "DatasetError",
+    "DatasetOptions",
     "InstanceDataset",
     "InstanceRecord",
-    "build_sample",
-    "check_depth_units",
-    "check_frame_depth_units",
-    "check_pose",
-    "check_raw_depth_units",
-    "choose_in_resized",
-    "color_jitter",
-    "crop_box",
-    "depth_add",
-    "file_looks_complete",
-    "find_objects_file",
-    "image_header",
-    "label_ids",
-    "load_points_xyz",
-    "mask_bbox",
-    "normalize_rgb",
-    "placeholder_sample",
-    "read_image",
-    "resize_crop",
-    "resolve_split",
     "resolve_symmetric",
-    "sample_points",
-    "subset_model_points",
 ]
 
 log = logging.getLogger(__name__)
 
-IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
-IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
-CROP_STEP = 40  # the official loaders round each side of the box up to a multiple of 40 px
-MAX_MODEL_EXTENT_M = 5.0  # a model point farther from the object origin means wrong units
+CACHE_CROPS = ("none", "lazy", "preload")
 
 
-class DatasetError(ValueError):
-    """A dataset file is missing, unreadable or inconsistent; the message names the file."""
+@dataclass(frozen=True)
+class DatasetOptions:
+    """The options every dataset format takes (``conf/data/default.yaml`` holds their
+    defaults for the configs; these are the Python defaults).
 
-
-# --------------------------------------------------------------------------------------------
-# File helpers
-
-
-def read_image(path: Path, *, dtype: type | None = None, channels: int | None = None) -> np.ndarray:
-    """Decode an image file exactly as stored (colour comes back RGB).
-
-    Raises :class:`DatasetError` naming ``path`` when it is missing, truncated or unreadable, or
-    when its dtype / channel count differ from the expected ones.
-    """
-    try:
-        buf = np.fromfile(path, dtype=np.uint8)
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: file is missing") from None
-    except OSError as e:
-        raise DatasetError(f"{path}: cannot read file ({e})") from None
-    if buf.size == 0:
-        raise DatasetError(f"{path}: file is empty")
-    kind = _image_kind(buf[:8].tobytes())
-    if kind is not None and not _has_end_marker(buf[-1024:].tobytes(), kind):
-        # libpng decodes a PNG cut after its last IDAT chunk without complaint
-        raise DatasetError(f"{path}: truncated image (no end-of-image marker, {buf.size} bytes)")
-    # imdecode (unlike imread) returns None for a truncated JPEG instead of a half-grey image.
-    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DatasetError(f"{path}: truncated or not a readable image ({buf.size} bytes)")
-    if channels == 3:
-        if img.ndim != 3 or img.shape[2] < 3:
-            raise DatasetError(f"{path}: expected a colour image, got shape {img.shape}")
-        img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2RGB)
-    elif channels == 1 and img.ndim != 2:
-        raise DatasetError(f"{path}: expected a single-channel image, got shape {img.shape}")
-    if dtype is not None and img.dtype != dtype:
-        raise DatasetError(f"{path}: expected {np.dtype(dtype).name} pixels, got {img.dtype}")
-    return img
-
-
-_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-_JPEG_MAGIC = b"\xff\xd8"
-
-
-def _image_kind(head: bytes) -> str | None:
-    if head.startswith(_PNG_MAGIC):
-        return "png"
-    if head.startswith(_JPEG_MAGIC):
-        return "jpeg"
-    return None
-
-
-def _has_end_marker(tail: bytes, kind: str) -> bool:
-    return (b"IEND" in tail) if kind == "png" else (b"\xff\xd9" in tail)
-
-
-_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
-
-
-def _jpeg_header(data: bytes, path: Path) -> tuple[int, int, int]:
-    """(height, width, components) from the first frame header (SOF) of a JPEG's first bytes."""
-    i, n = 2, len(data)
-    while i + 4 <= n and data[i] == 0xFF:
-        marker = data[i + 1]
-        if marker == 0xFF:  # fill byte
-            i += 1
-            continue
-        if marker == 0x01 or 0xD0 <= marker <= 0xD7:  # markers without a length
-            i += 2
-            continue
-        length = int.from_bytes(data[i + 2 : i + 4], "big")
-        if marker in _JPEG_SOF and i + 10 <= n:
-            h = int.from_bytes(data[i + 5 : i + 7], "big")
-            w = int.from_bytes(data[i + 7 : i + 9], "big")
-            return h, w, data[i + 9]
-        if marker == 0xDA or length < 2:  # start of scan before any frame header
-            break
-        i += 2 + length
-    raise DatasetError(f"{path}: JPEG without a readable frame header (damaged file)")
-
-
-def image_header(path: Path) -> tuple[int, int, int]:
-    """``(height, width, channels)`` of a PNG or JPEG from its header, without decoding.
-
-    Also checks that the file is complete (:func:`file_looks_complete`). Other formats are
-    decoded (:func:`read_image`). Raises :class:`DatasetError` naming ``path``.
-    """
-    file_looks_complete(path)
-    with open(path, "rb") as f:
-        head = f.read(1 << 18)  # headers (EXIF thumbnails included) fit in the first 256 KiB
-    kind = _image_kind(head[:8])
-    if kind == "png":
-        if len(head) < 26 or head[12:16] != b"IHDR":
-            raise DatasetError(f"{path}: PNG without an IHDR header (damaged file)")
-        w, h = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
-        channels = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}.get(head[25], 0)
-        return h, w, channels
-    if kind == "jpeg":
-        return _jpeg_header(head, path)
-    img = read_image(path)
-    return img.shape[0], img.shape[1], 1 if img.ndim == 2 else img.shape[2]
-
-
-def check_raw_depth_units(depth: np.ndarray, path: Path, unit: str) -> None:
-    """Depth stored in metres instead of the format's integer unit: every value is below 10
-    (10 mm for DTTD-Mobile, 1 mm for YCB-Video: no real frame is like that). An all-zero depth
-    passes (its instances are skipped for lack of valid pixels)."""
-    top = int(depth.max()) if depth.size else 0
-    if 0 < top < 10:
-        raise DatasetError(
-            f"{path}: depth units look wrong: the largest value is {top} ({unit}), "
-            "as if the depth were stored in metres"
-        )
-
-
-def load_points_xyz(path: Path) -> np.ndarray:
-    """``(M, 3)`` float32 points from an ASCII ``x y z`` file (trailing newline optional)."""
-    if not path.is_file():
-        raise DatasetError(f"{path}: model point file is missing")
-    try:
-        text = path.read_text()
-        n_lines = sum(1 for ln in text.splitlines() if ln.strip())
-        values = np.array(text.split(), dtype=np.float64)  # ~10x faster than np.loadtxt
-        if values.size == 3 * n_lines:
-            pts = values.reshape(n_lines, 3)
-        else:  # extra columns (e.g. normals) or ragged lines: let loadtxt sort it out
-            pts = np.loadtxt(path, dtype=np.float64, ndmin=2)
-    except (ValueError, OSError) as e:
-        raise DatasetError(f"{path}: not an 'x y z' point file ({e})") from None
-    if pts.ndim != 2 or pts.shape[1] < 3 or pts.shape[0] == 0:
-        raise DatasetError(f"{path}: expected (M, 3) points, got shape {pts.shape}")
-    pts = pts[:, :3]
-    if not np.all(np.isfinite(pts)):
-        raise DatasetError(f"{path}: contains non-finite coordinates")
-    extent = float(np.abs(pts).max())
-    if extent > MAX_MODEL_EXTENT_M:
-        raise DatasetError(
-            f"{path}: model points reach {extent:.4g} from the origin; points must be in metres "
-            f"in the object frame (objects are well under {MAX_MODEL_EXTENT_M:g} m): millimetres?"
-        )
-    return pts.astype(np.float32)
-
-
-def subset_model_points(points: np.ndarray, m: int, seed: int) -> np.ndarray:
-    """A fixed random subset of ``m`` rows of ``points (K, 3)`` (with replacement if ``K < m``).
-
-    Seeded per class by the caller so that every epoch and worker sees the same subset.
-    """
-    rng = np.random.default_rng(seed)
-    idx = rng.choice(len(points), size=m, replace=len(points) < m)
-    return points[np.sort(idx)]
-
-
-def check_pose(R: np.ndarray, t: np.ndarray, where: str) -> None:
-    """Raise :class:`DatasetError` unless ``R`` is a rotation and ``t`` finite (``where`` = file)."""
-    R, t = np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64)
-    if R.shape != (3, 3) or t.shape != (3,):
-        raise DatasetError(f"{where}: pose has R {R.shape} and t {t.shape}, expected 3x3 and 3")
-    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
-        raise DatasetError(f"{where}: pose has non-finite (NaN or inf) entries:\n{R}\nt = {t}")
-    if not is_rotation_np(R, atol=1e-3):
-        dev = float(np.abs(R @ R.T - np.eye(3)).max())
-        raise DatasetError(
-            f"{where}: pose is not a rotation (R R^T != I or det != 1; det = "
-            f"{np.linalg.det(R):.4g}, max |R R^T - I| = {dev:.3g}):\n{R}"
-        )
-
-
-def check_depth_units(
-    depth_m: np.ndarray,
-    mask: np.ndarray,
-    t_z: float,
-    where: str,
-    max_ratio: float = 10.0,
-    pose_file: str | os.PathLike | None = None,
-) -> tuple[float, float] | None:
-    """Sanity-check that observed depth and the pose agree on the distance to the object.
-
-    Depth stored in the wrong units is off by a factor of ~1000 (objects kilometres away or at
-    a millimetre). The median observed depth under the mask must lie within ``max_ratio`` of the
-    pose's ``z`` (a loose bound: LiDAR background bleeding over thin objects stays well inside
-    it, up to ~5x on the strongest synthetic noise).
-
-    Returns ``(p10 / z, p90 / z)``, the 10th and 90th percentiles of the valid depth under the
-    mask over ``z`` (None without valid pixels), for :func:`check_frame_depth_units`.
-    """
-    if t_z <= 0:
-        raise DatasetError(f"{where}: object behind the camera (pose z = {t_z:.4g} m)")
-    d = depth_m[mask & (depth_m > 0)]
-    if d.size == 0:
-        return None
-    near, median, far = (float(q) for q in np.quantile(d, [0.1, 0.5, 0.9]))
-    ratio = median / t_z
-    if not (1.0 / max_ratio <= ratio <= max_ratio):
-        also = f" and the pose translation in {pose_file}" if pose_file else ""
-        raise DatasetError(
-            f"{where}: depth units look wrong: median depth under the mask is "
-            f"{median:.4g} m but the pose puts the object at z = {t_z:.4g} m "
-            f"(ratio {ratio:.3g}); check the depth scale (mm vs m, factor_depth){also}"
-        )
-    return near / t_z, far / t_z
-
-
-def check_frame_depth_units(
-    ratios: Sequence[tuple[float, float] | None], where: str, max_ratio: float = 3.0
-) -> None:
-    """The frame-level unit check that catches a factor of 10 (a wrong ``factor_depth``,
-    centimetres): with two or more objects, the object whose depth agrees best with its pose
-    must agree within ``max_ratio``. LiDAR errors are one-sided per pixel (background bleeding
-    makes pixels farther, an occluder's edge nearer), so the nearest 10% of an object's pixels
-    is compared for "too far" and the farthest 10% for "too near"; noise can push a thin object
-    past the bound, but not every object of a frame (the best object of a frame stays below 1x
-    even on the strongest synthetic noise), while a unit error moves them all.
-    """
-    r = [x for x in ratios if x is not None]
-    if len(r) < 2:
-        return
-    nearest = min(x[0] for x in r)
-    farthest = max(x[1] for x in r)
-    if nearest > max_ratio or farthest < 1.0 / max_ratio:
-        raise DatasetError(
-            f"{where}: depth units look wrong: for every object of the frame the depth under its "
-            f"mask is off its pose's z by the same factor (best agreement: nearest 10% at "
-            f"{nearest:.3g}x z, farthest 10% at {farthest:.3g}x z); check the depth scale "
-            "(factor_depth, mm vs cm)"
-        )
-
-
-# --------------------------------------------------------------------------------------------
-# Crop geometry
-
-
-def label_ids(label: np.ndarray) -> list[int]:
-    """Sorted non-zero ids present in an integer ``(H, W)`` label image (bincount: several times
-    faster than ``np.unique`` for uint8/uint16 labels)."""
-    counts = np.bincount(label.ravel().astype(np.intp, copy=False))
-    return [int(i) for i in np.flatnonzero(counts) if i != 0]
-
-
-def mask_bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
-    """Tight box ``(rmin, rmax, cmin, cmax)`` of a non-empty ``(H, W)`` bool mask; max exclusive."""
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
-    if rows.size == 0:
-        raise ValueError("mask_bbox: empty mask")
-    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
-
-
-def _side(lo: int, hi: int, size: int, step: int) -> tuple[int, int]:
-    """One side of :func:`crop_box`: round the extent up to ``step``, centre, keep in image."""
-    extent = min(max(step, -(-(hi - lo) // step) * step), size)
-    start = (lo + hi) // 2 - extent // 2
-    start = min(max(start, 0), size - extent)  # shift (not shrink) back inside the image
-    return start, start + extent
-
-
-def crop_box(
-    bbox: tuple[int, int, int, int], height: int, width: int, step: int = CROP_STEP
-) -> tuple[int, int, int, int]:
-    """The official crop rule: each side of ``bbox`` rounded up to a multiple of ``step`` px,
-    centred on the box, shifted back inside the ``height x width`` image (as the official
-    loaders do, so the crop keeps its size) and clipped only when larger than the image.
-
-    Returns ``(rmin, rmax, cmin, cmax)``, max exclusive, always containing ``bbox``.
-    """
-    rmin, rmax, cmin, cmax = bbox
-    r0, r1 = _side(rmin, rmax, height, step)
-    c0, c1 = _side(cmin, cmax, width, step)
-    return r0, r1, c0, c1
-
-
-def resize_crop(rgb_crop: np.ndarray, size: int) -> np.ndarray:
-    """``(h, w, 3)`` uint8 crop -> ``(size, size, 3)`` uint8 with bilinear interpolation."""
-    return cv2.resize(rgb_crop, (size, size), interpolation=cv2.INTER_LINEAR)
-
-
-def choose_in_resized(
-    rows: np.ndarray, cols: np.ndarray, crop_hw: tuple[int, int], size: int
-) -> np.ndarray:
-    """Flat indices into the ``size x size`` resized crop of crop pixels ``(rows, cols)``.
-
-    A crop pixel maps to the resized pixel whose footprint contains its centre
-    (``floor((r + 0.5) * size / h)``), the same sampling grid ``cv2.resize`` uses.
-    """
-    h, w = crop_hw
-    rr = np.minimum(((rows + 0.5) * (size / h)).astype(np.int64), size - 1)
-    cc = np.minimum(((cols + 0.5) * (size / w)).astype(np.int64), size - 1)
-    return rr * size + cc
-
-
-# --------------------------------------------------------------------------------------------
-# Point sampling
-
-
-@dataclass
-class CropData:
-    """The decoded inputs of one instance, restricted to its crop box (what a cache keeps).
-
-    ``rgb (h, w, 3) uint8``, ``depth_m (h, w) float32`` metres (0 = no measurement),
-    ``mask (h, w) bool`` the instance mask, ``box = (rmin, rmax, cmin, cmax)`` in the full image.
+    num_points: N sampled points per instance.
+    crop_size: S, side of the resized crop (pixels).
+    num_model_points: M model points in ``model_points``/``target`` (a fixed seeded subset per
+        class); ``eval_model_points`` keeps the full sets.
+    augment: colour jitter + shared random translation (training only).
+    min_valid_pixels: instances with fewer ``mask & depth > 0`` pixels are skipped at index time
+        (counted in ``skipped["too_few_valid_pixels"]``).
+    seed: seeds the model point subsets and the evaluation sampling.
+    symmetric_classes: override of the ADD-S classes (0-based indices or names); ``None`` = the
+        dataset's.
+    cache_crops: ``"none"``, ``"lazy"`` (an in-RAM crop cache filled on first use; ``True``)
+        or ``"preload"`` (every crop decoded now, shared with forked workers).
+    index_cache: keep the instance index in ``root/.dttd_cache/`` (skipped silently when the
+        root is read-only).
+    index_workers: threads decoding labels and depth while indexing.
+    progress: progress bars for large indexes and preloads.
+    translation_noise: half-width (metres) of the training translation augmentation.
+    color_jitter: brightness, contrast, saturation, hue of the training colour jitter.
     """
 
-    rgb: np.ndarray
-    depth_m: np.ndarray
-    mask: np.ndarray
-    box: tuple[int, int, int, int]
+    num_points: int = 1000
+    crop_size: int = 160
+    num_model_points: int = 500
+    augment: bool = False
+    min_valid_pixels: int = 50
+    seed: int = 0
+    symmetric_classes: tuple[int | str, ...] | None = None
+    cache_crops: str | bool = "none"  # a bool is normalised: True = "lazy"
+    index_cache: bool = True
+    index_workers: int = 2
+    progress: bool = True
+    translation_noise: float = 0.02
+    color_jitter: tuple[float, ...] = (0.2, 0.2, 0.2, 0.05)
 
-    @property
-    def nbytes(self) -> int:
-        return self.rgb.nbytes + self.depth_m.nbytes + self.mask.nbytes
+    def __post_init__(self) -> None:
+        if self.num_points < 1 or self.crop_size < 1 or self.num_model_points < 1:
+            raise ValueError(
+                "num_points, crop_size and num_model_points must be >= 1, got "
+                f"{self.num_points}, {self.crop_size}, {self.num_model_points}"
+            )
+        mode = self.cache_crops
+        if isinstance(mode, bool):
+            mode = "lazy" if mode else "none"
+        if mode not in CACHE_CROPS:
+            raise ValueError(
+                f"cache_crops must be none|lazy|preload (or a bool), got {self.cache_crops!r}"
+            )
+        set_ = object.__setattr__  # frozen: normalise once, here
+        set_(self, "cache_crops", mode)
+        set_(self, "index_workers", max(1, int(self.index_workers)))
+        set_(self, "color_jitter", tuple(float(x) for x in self.color_jitter))
+        if self.symmetric_classes is not None:
+            set_(self, "symmetric_classes", tuple(self.symmetric_classes))
 
+    @classmethod
+    def of(cls, options: DatasetOptions | None = None, **overrides) -> DatasetOptions:
+        """``options`` (default: the defaults) with ``overrides`` replaced; an unknown name
+        raises a ``TypeError`` that lists the known ones."""
+        import dataclasses
 
-def sample_points(
-    crop: CropData, K: np.ndarray, num_points: int, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sample ``num_points`` pixels of ``mask & depth > 0`` in the crop and back-project them.
-
-    Without replacement when enough pixels exist, with replacement otherwise (the official
-    loaders pad by wrapping; uniform resampling has the same expectation and no ordering bias).
-
-    Returns:
-        ``points (N, 3)`` float32 camera-frame metres (full-resolution back-projection with
-        ``K``), and the sampled pixels' crop rows and columns ``(N,)`` int64.
-    Raises:
-        ValueError: when the crop has no valid pixel (callers skip such instances at index time).
-    """
-    d = crop.depth_m
-    valid = np.flatnonzero((crop.mask & (d > 0) & (d < np.inf)).ravel())  # NaN, inf: missing
-    if valid.size == 0:
-        raise ValueError("sample_points: no pixel with mask & depth > 0")
-    pick = rng.choice(valid, size=num_points, replace=valid.size < num_points)
-    w = crop.mask.shape[1]
-    rows, cols = pick // w, pick % w
-    z = crop.depth_m.ravel()[pick].astype(np.float64)
-    r0, _, c0, _ = crop.box
-    pts = backproject_np(z, np.asarray(K, dtype=np.float64), rows + r0, cols + c0)
-    return pts.astype(np.float32), rows.astype(np.int64), cols.astype(np.int64)
-
-
-def depth_add(depth_m: np.ndarray, reference_m: np.ndarray, mask: np.ndarray) -> float:
-    """Per-instance depth-ADD (docs/REFERENCE.md section 2): mean ``|measured - reference|`` in metres
-    over mask pixels where both depths are > 0; NaN when there is no such pixel."""
-    both = (
-        mask & (depth_m > 0) & (reference_m > 0) & np.isfinite(depth_m) & np.isfinite(reference_m)
-    )
-    if not both.any():
-        return float("nan")
-    return float(np.abs(depth_m[both].astype(np.float64) - reference_m[both]).mean())
-
-
-# --------------------------------------------------------------------------------------------
-# Colour
-
-
-def normalize_rgb(rgb: np.ndarray) -> np.ndarray:
-    """``(S, S, 3)`` uint8 or 0-255 float -> ``(3, S, S)`` float32 ImageNet-normalised (0-1 scale)."""
-    x = rgb.astype(np.float32) * (1.0 / 255.0)
-    x = (x - IMAGENET_MEAN) / IMAGENET_STD
-    return np.ascontiguousarray(x.transpose(2, 0, 1))
-
-
-def _gray(x: np.ndarray) -> np.ndarray:
-    """ITU-R 601 luma of an ``(H, W, 3)`` float RGB image, ``(H, W, 1)``."""
-    return (x @ np.array([0.299, 0.587, 0.114], dtype=np.float32))[..., None]
-
-
-def color_jitter(
-    rgb: np.ndarray,
-    rng: np.random.Generator,
-    brightness: float = 0.2,
-    contrast: float = 0.2,
-    saturation: float = 0.2,
-    hue: float = 0.05,
-) -> np.ndarray:
-    """Random colour jitter with torchvision's ``ColorJitter`` semantics, in numpy/cv2.
-
-    Factors are drawn uniformly from ``[1 - b, 1 + b]`` (brightness, contrast, saturation) and
-    the hue shift from ``[-hue, hue]`` (fraction of the colour circle); the four operations are
-    applied in a random order. ``rgb (H, W, 3)`` uint8 in, uint8 out.
-    """
-    x = rgb.astype(np.float32) * (1.0 / 255.0)
-    ops = rng.permutation(4)
-    for op in ops:
-        if op == 0 and brightness > 0:
-            x = x * rng.uniform(1 - brightness, 1 + brightness)
-        elif op == 1 and contrast > 0:
-            f = rng.uniform(1 - contrast, 1 + contrast)
-            x = f * x + (1 - f) * float(_gray(x).mean())
-        elif op == 2 and saturation > 0:
-            f = rng.uniform(1 - saturation, 1 + saturation)
-            x = f * x + (1 - f) * _gray(x)
-        elif op == 3 and hue > 0:
-            hsv = cv2.cvtColor(np.clip(x, 0, 1), cv2.COLOR_RGB2HSV)  # float: H in [0, 360)
-            hsv[..., 0] = (hsv[..., 0] + 360.0 * rng.uniform(-hue, hue)) % 360.0
-            x = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
-        x = np.clip(x, 0.0, 1.0)
-    return np.round(x * 255.0).astype(np.uint8)
-
-
-# --------------------------------------------------------------------------------------------
-# The sample
-
-
-def build_sample(
-    crop: CropData,
-    *,
-    K: np.ndarray,
-    R: np.ndarray,
-    t: np.ndarray,
-    obj_id: int,
-    model_points: np.ndarray,
-    frame: str,
-    num_points: int,
-    crop_size: int,
-    rng: np.random.Generator,
-    augment: bool = False,
-    translation_noise: float = 0.02,
-    jitter: Sequence[float] = (0.2, 0.2, 0.2, 0.05),
-    depth_add_m: float = float("nan"),
-) -> dict:
-    """Turn one instance's crop into a :class:`~dttd.data.sample.Sample`.
-
-    Args:
-        crop: the instance's crop (see :class:`CropData`), at least one valid pixel.
-        K: ``(3, 3)`` intrinsics of the full-resolution image.
-        R, t: ground-truth pose ``(3, 3)``, ``(3,)`` metres, object -> camera.
-        obj_id: 0-based class index.
-        model_points: ``(M, 3)`` object-frame points (metres).
-        augment: colour jitter on the crop and one random translation, uniform in
-            ``[-translation_noise, translation_noise]^3`` metres, added to ``points``, ``target``
-            and ``t`` alike (so the pose stays consistent with the observation).
-    """
-    pts, rows, cols = sample_points(crop, K, num_points, rng)
-    h, w = crop.mask.shape
-    choose = choose_in_resized(rows, cols, (h, w), crop_size)
-    rgb = resize_crop(crop.rgb, crop_size)
-    R = np.asarray(R, dtype=np.float32)
-    t = np.asarray(t, dtype=np.float32).copy()
-    target = model_points @ R.T + t
-    if augment:
-        rgb = color_jitter(rgb, rng, *jitter)
-        shift = rng.uniform(-translation_noise, translation_noise, size=3).astype(np.float32)
-        pts = pts + shift
-        target = target + shift
-        t = t + shift
-    return {
-        "rgb": torch.from_numpy(normalize_rgb(rgb)),
-        "points": torch.from_numpy(np.ascontiguousarray(pts, dtype=np.float32)),
-        "choose": torch.from_numpy(choose),
-        "model_points": torch.from_numpy(np.ascontiguousarray(model_points, dtype=np.float32)),
-        "target": torch.from_numpy(np.ascontiguousarray(target, dtype=np.float32)),
-        "R": torch.from_numpy(R),
-        "t": torch.from_numpy(t),
-        "obj_id": torch.tensor(obj_id, dtype=torch.int64),
-        "depth_add": torch.tensor(depth_add_m, dtype=torch.float32),
-        "frame": frame,
-        "valid": torch.tensor(True),
-    }
-
-
-def placeholder_sample(
-    *,
-    R: np.ndarray,
-    t: np.ndarray,
-    obj_id: int,
-    model_points: np.ndarray,
-    frame: str,
-    num_points: int,
-    crop_size: int,
-) -> dict:
-    """A ``valid=False`` sample for a lost detection: zero inputs of the right shapes, the real
-    ground truth (so the metrics can count the instance as a failure of its class)."""
-    R = np.asarray(R, dtype=np.float32)
-    t = np.asarray(t, dtype=np.float32)
-    target = model_points @ R.T + t
-    return {
-        "rgb": torch.zeros(3, crop_size, crop_size),
-        "points": torch.zeros(num_points, 3),
-        "choose": torch.zeros(num_points, dtype=torch.int64),
-        "model_points": torch.from_numpy(np.ascontiguousarray(model_points, dtype=np.float32)),
-        "target": torch.from_numpy(np.ascontiguousarray(target, dtype=np.float32)),
-        "R": torch.from_numpy(R.copy()),
-        "t": torch.from_numpy(t.copy()),
-        "obj_id": torch.tensor(obj_id, dtype=torch.int64),
-        "depth_add": torch.tensor(float("nan")),
-        "frame": frame,
-        "valid": torch.tensor(False),
-    }
-
-
-# --------------------------------------------------------------------------------------------
-# The instance index and the dataset base class
-
-
-def file_looks_complete(path: Path) -> None:
-    """Cheap truncation check without decoding: JPEG must end with EOI, PNG with IEND.
-
-    Raises :class:`DatasetError` naming ``path`` when it is missing, empty or truncated.
-    """
-    try:
-        size = path.stat().st_size
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: file is missing") from None
-    if size == 0:
-        raise DatasetError(f"{path}: file is empty")
-    with open(path, "rb") as f:
-        kind = _image_kind(f.read(8))
-        if kind is None:
-            if path.suffix.lower() in (".jpg", ".jpeg", ".png"):
-                raise DatasetError(f"{path}: not a PNG or JPEG file (damaged or truncated)")
-            return
-        f.seek(max(0, size - 1024))  # some encoders pad after the marker
-        tail = f.read()
-    if not _has_end_marker(tail, kind):
-        raise DatasetError(f"{path}: truncated image (no end-of-image marker)")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise TypeError(f"unknown dataset option(s) {unknown}; known: {sorted(known)}")
+        return dataclasses.replace(options or cls(), **overrides)
 
 
 @dataclass
@@ -665,41 +165,20 @@ class InstanceDataset(torch.utils.data.Dataset, abc.ABC):
     #: for it).
     object_info_source: tuple[Path, list[int]]
 
-    def _init_options(
-        self,
-        *,
-        num_points: int,
-        crop_size: int,
-        num_model_points: int,
-        augment: bool,
-        min_valid_pixels: int,
-        seed: int,
-        cache_crops: bool | str,
-        index_cache: bool,
-        index_workers: int,
-        progress: bool,
-        translation_noise: float,
-        color_jitter: Sequence[float],
-    ) -> None:
-        if num_points < 1 or crop_size < 1 or num_model_points < 1:
-            raise ValueError("num_points, crop_size and num_model_points must be >= 1")
-        mode = {True: "lazy", False: "none"}.get(cache_crops, cache_crops)
-        if mode not in ("none", "lazy", "preload"):
-            raise ValueError(
-                f"cache_crops must be none|lazy|preload (or a bool), got {cache_crops!r}"
-            )
-        self.num_points = int(num_points)
-        self.crop_size = int(crop_size)
-        self.num_model_points = int(num_model_points)
-        self.augment = bool(augment)
-        self.min_valid_pixels = int(min_valid_pixels)
-        self.seed = int(seed)
-        self.cache_crops = mode
-        self.index_cache = bool(index_cache)
-        self.index_workers = max(1, int(index_workers))
-        self.progress = bool(progress)
-        self.translation_noise = float(translation_noise)
-        self.color_jitter = tuple(float(x) for x in color_jitter)
+    def _set_options(self, options: DatasetOptions) -> None:
+        self.options = options
+        self.num_points = options.num_points
+        self.crop_size = options.crop_size
+        self.num_model_points = options.num_model_points
+        self.augment = options.augment
+        self.min_valid_pixels = options.min_valid_pixels
+        self.seed = options.seed
+        self.cache_crops = options.cache_crops
+        self.index_cache = options.index_cache
+        self.index_workers = options.index_workers
+        self.progress = options.progress
+        self.translation_noise = options.translation_noise
+        self.color_jitter = options.color_jitter
         self._crop_cache: dict[int, CropData] = {}
 
     # -- to implement -----------------------------------------------------------------------
@@ -958,45 +437,3 @@ def resolve_symmetric(
     return sorted(set(out))
 
 
-def resolve_split(root: Path, split_file: str | Path) -> tuple[Path, list[str]]:
-    """Absolute split path (``split_file`` absolute or relative to ``root``) and its frame ids.
-
-    Blank lines and surrounding whitespace are ignored; an empty list is an error.
-    """
-    path = Path(split_file)
-    if not path.is_absolute():
-        path = root / path
-    if not path.is_file():
-        raise DatasetError(f"{path}: split list is missing")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise DatasetError(f"{path}: unreadable split list ({e})") from None
-    frames = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    if not frames:
-        raise DatasetError(f"{path}: split list is empty")
-    bad = next((i for i, f in enumerate(frames) if "\x00" in f or f.startswith("/")), None)
-    if bad is not None:
-        raise DatasetError(
-            f"{path}: line {bad + 1} ({frames[bad]!r}) is not a frame id relative to the root"
-        )
-    return path, frames
-
-
-def find_objects_file(
-    root: Path, split_path: Path, name: str, default_rel: str, given: str | Path | None
-) -> Path:
-    """The objects list: ``given`` (absolute or relative to ``root``), else next to the split
-    file, else ``root/default_rel``."""
-    if given is not None:
-        p = Path(given)
-        p = p if p.is_absolute() else root / p
-        if not p.is_file():
-            raise DatasetError(f"{p}: objects list is missing")
-        return p
-    for p in (split_path.parent / name, root / default_rel):
-        if p.is_file():
-            return p
-    raise DatasetError(
-        f"{root}: objects list {name} not found next to {split_path} nor at {root / default_rel}"
-    )

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dttd.data.instances import DatasetError
+from dttd.data.checks import DatasetError
 from dttd.symmetry import (
     ObjectInfo,
     SymmetryError,

@@ -19,8 +19,8 @@ Split lines may carry the ``data/`` prefix (DenseFusion-style lists, which also 
 ``data_syn/`` frames) or not (the release's image sets); frame ids are normalised to the
 prefixed form, e.g. ``"data/0048/000001"``.
 
-Every frame is validated when the index is built (see :mod:`dttd.data.instances`): a bad file
-raises :class:`~dttd.data.instances.DatasetError` naming it. Units: metres = depth value /
+Every frame is validated when the index is built (see :mod:`dttd.data.checks`): a bad file
+raises :class:`~dttd.data.checks.DatasetError` naming it. Units: metres = depth value /
 ``factor_depth`` (10000 in the release); a depth image whose values are all below 10 or whose
 median under an object is more than 10x off the pose's ``z`` (3x for every object of a frame
 at once: a ``factor_depth`` of 1000) is refused.
@@ -30,33 +30,33 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import scipy.io
 import torch
 
-from dttd.data.instances import (
-    CropData,
+from dttd.data.checks import (
     DatasetError,
-    InstanceDataset,
-    InstanceRecord,
     check_depth_units,
     check_frame_depth_units,
     check_pose,
     check_raw_depth_units,
-    crop_box,
     find_objects_file,
     image_header,
-    label_ids,
     load_points_xyz,
-    mask_bbox,
     read_image,
     resolve_split,
+)
+from dttd.data.instances import (
+    DatasetOptions,
+    InstanceDataset,
+    InstanceRecord,
     resolve_symmetric,
 )
 from dttd.data.object_info import listed_symmetric
+from dttd.data.transforms import CropData, crop_box, label_ids, mask_bbox
 
 __all__ = [
     "MODELS_INFO",
@@ -159,14 +159,15 @@ class YCBVideoDataset(InstanceDataset):
         posecnn_dir: default ``root/results_PoseCNN_RSS2018``.
         intrinsics_tolerance: relative deviation of the meta ``intrinsic_matrix`` from the
             documented camera of the video above which a warning is logged.
-        symmetric_classes: override of the ADD-S classes (0-based indices or names); default
-            the classes with appearance symmetries in ``models/models_info.json`` where the
+        The default ``symmetric_classes`` are the classes with appearance symmetries in ``models/models_info.json`` where the
             release has one (ids it leaves out keep :data:`YCB_SYMMETRIC`), else
             :data:`YCB_SYMMETRIC`. ``object_info`` (diameters, symmetries) reads that file, or
             estimates the shape symmetries from the points and gives :data:`YCB_SYMMETRIC` them
             as appearance ones (:mod:`dttd.data.object_info`).
 
-    The other options are those of :class:`~dttd.data.dttd_mobile.DTTDMobileDataset`.
+        options, keyword arguments: the options every format shares
+            (:class:`~dttd.data.instances.DatasetOptions`).
+
     ``depth_add`` is NaN (YCB-Video has no reference depth).
     """
 
@@ -176,42 +177,18 @@ class YCBVideoDataset(InstanceDataset):
         split_file: str | os.PathLike,
         *,
         objects_file: str | os.PathLike | None = None,
+        options: DatasetOptions | None = None,
         mask_source: str = "gt",
         posecnn_dir: str | os.PathLike | None = None,
-        num_points: int = 1000,
-        crop_size: int = 160,
-        num_model_points: int = 500,
-        augment: bool = False,
-        min_valid_pixels: int = 50,
-        seed: int = 0,
-        symmetric_classes: Sequence[int | str] | None = None,
-        cache_crops: bool | str = "none",
-        index_cache: bool = True,
-        index_workers: int = 2,
-        progress: bool = True,
-        translation_noise: float = 0.02,
-        color_jitter: Sequence[float] = (0.2, 0.2, 0.2, 0.05),
         intrinsics_tolerance: float = 0.02,
+        **option_overrides: Any,
     ) -> None:
         self.root = Path(root)
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: YCB-Video root is not a directory")
         if mask_source not in ("gt", "posecnn"):
             raise ValueError(f"mask_source must be 'gt' or 'posecnn', got {mask_source!r}")
-        self._init_options(
-            num_points=num_points,
-            crop_size=crop_size,
-            num_model_points=num_model_points,
-            augment=augment,
-            min_valid_pixels=min_valid_pixels,
-            seed=seed,
-            cache_crops=cache_crops,
-            index_cache=index_cache,
-            index_workers=index_workers,
-            progress=progress,
-            translation_noise=translation_noise,
-            color_jitter=color_jitter,
-        )
+        self._set_options(DatasetOptions.of(options, **option_overrides))
         self.mask_source = mask_source
         self.intrinsics_tolerance = float(intrinsics_tolerance)
         self.intrinsics_mismatch = 0
@@ -237,7 +214,8 @@ class YCBVideoDataset(InstanceDataset):
         self.object_info_source = (self.root / MODELS_INFO, listed)
         default = listed_symmetric(self.root / MODELS_INFO, self.class_names, listed)
         self.symmetric_classes = resolve_symmetric(
-            symmetric_classes, [self.class_names[c] for c in default], self.class_names
+            self.options.symmetric_classes, [self.class_names[c] for c in default],
+            self.class_names,
         )
         self._build(split_path, (self.objects_file,))
         if self.intrinsics_mismatch:

@@ -21,17 +21,9 @@ import numpy as np
 import torch
 from torch.utils.data import default_collate
 
+from dttd.data.checks import DatasetError, load_points_xyz, read_image
 from dttd.data.dttd_mobile import frame_paths, read_objectids
-from dttd.data.instances import (
-    CropData,
-    DatasetError,
-    build_sample,
-    crop_box,
-    load_points_xyz,
-    mask_bbox,
-    read_image,
-    subset_model_points,
-)
+from dttd.data.transforms import CropData, build_sample, crop_box, mask_bbox, subset_model_points
 
 __all__ = ["draw_overlay", "find_frames", "predict_frames"]
 

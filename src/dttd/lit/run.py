@@ -10,21 +10,18 @@ import contextlib
 import os
 import time
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import lightning.pytorch as pl
 import torch
-import torch.distributed as dist
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import Logger, WandbLogger
-from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
 from lightning.pytorch.utilities import rank_zero_info, rank_zero_only, rank_zero_warn
 from omegaconf import DictConfig, OmegaConf, open_dict
-from torch.utils.data import DataLoader
 
 from dttd.lit.callbacks import AtomicCheckpointIO
 from dttd.lit.checkpoint import CheckpointError, load_module, read_checkpoint
@@ -57,46 +54,8 @@ def _instantiate_group(node: DictConfig | None) -> list[Any]:
     return [instantiate(v) for v in node.values() if isinstance(v, DictConfig) and "_target_" in v]
 
 
-def _without_padding(make_loader: Callable[[], Any]) -> Callable[[], Any]:
-    """Wrap a ``*_dataloader`` hook so that, under DDP, every instance is evaluated exactly once.
-
-    Lightning's DistributedSampler pads the last ranks with duplicates of the first samples,
-    which would change pooled metrics; the unrepeated sampler splits without padding (ranks may
-    get one batch fewer; the module never synchronises per step in evaluation).
-    """
-
-    def hook():
-        loader = make_loader()
-        if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
-            return loader
-        if not isinstance(loader, DataLoader):
-            return loader
-        sampler = UnrepeatedDistributedSampler(
-            loader.dataset,
-            num_replicas=dist.get_world_size(),
-            rank=dist.get_rank(),
-            shuffle=False,
-        )
-        return DataLoader(
-            loader.dataset,
-            batch_size=loader.batch_size,
-            sampler=sampler,
-            num_workers=loader.num_workers,
-            collate_fn=loader.collate_fn,
-            pin_memory=loader.pin_memory,
-            drop_last=False,
-            worker_init_fn=loader.worker_init_fn,
-            persistent_workers=loader.persistent_workers,
-        )
-
-    return hook
-
-
 def build_datamodule(data_cfg: DictConfig) -> pl.LightningDataModule:
-    dm = instantiate(data_cfg)
-    dm.val_dataloader = _without_padding(dm.val_dataloader)
-    dm.test_dataloader = _without_padding(dm.test_dataloader)
-    return dm
+    return instantiate(data_cfg)
 
 
 def _module_kwargs(cfg: DictConfig) -> dict[str, Any]:
