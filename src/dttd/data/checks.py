@@ -338,4 +338,3 @@ def find_objects_file(
     raise DatasetError(
         f"{root}: objects list {name} not found next to {split_path} nor at {root / default_rel}"
     )
-

@@ -31,6 +31,7 @@ import torch
 from tqdm.auto import tqdm
 
 from dttd.data.checks import DatasetError
+from dttd.data.sample import Sample
 from dttd.data.transforms import CropData, build_sample, placeholder_sample, subset_model_points
 from dttd.utils.io import atomic_write_text
 
@@ -372,7 +373,7 @@ class InstanceDataset(torch.utils.data.Dataset, abc.ABC):
             return np.random.default_rng(int(torch.randint(0, 2**62, ()).item()))
         return np.random.default_rng([self.seed, index])  # evaluation: reproducible samples
 
-    def __getitem__(self, index: int) -> dict:
+    def __getitem__(self, index: int) -> Sample:
         if not 0 <= index < len(self.records):
             raise IndexError(f"index {index} out of range for {len(self.records)} instances")
         rec = self.records[index]
@@ -435,5 +436,3 @@ def resolve_symmetric(
                 raise ValueError(f"symmetric class index {c} is not a class (0-based)")
             out.append(int(c))
     return sorted(set(out))
-
-

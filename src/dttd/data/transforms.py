@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 import torch
 
+from dttd.data.sample import Sample
 from dttd.geometry import backproject_np
 
 __all__ = [
@@ -46,6 +47,7 @@ __all__ = [
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 CROP_STEP = 40  # the official loaders round each side of the box up to a multiple of 40 px
+
 
 def subset_model_points(points: np.ndarray, m: int, seed: int) -> np.ndarray:
     """A fixed random subset of ``m`` rows of ``points (K, 3)`` (with replacement if ``K < m``).
@@ -244,7 +246,7 @@ def build_sample(
     translation_noise: float = 0.02,
     jitter: Sequence[float] = (0.2, 0.2, 0.2, 0.05),
     depth_add_m: float = float("nan"),
-) -> dict:
+) -> Sample:
     """Turn one instance's crop into a :class:`~dttd.data.sample.Sample`.
 
     Args:
@@ -270,19 +272,19 @@ def build_sample(
         pts = pts + shift
         target = target + shift
         t = t + shift
-    return {
-        "rgb": torch.from_numpy(normalize_rgb(rgb)),
-        "points": torch.from_numpy(np.ascontiguousarray(pts, dtype=np.float32)),
-        "choose": torch.from_numpy(choose),
-        "model_points": torch.from_numpy(np.ascontiguousarray(model_points, dtype=np.float32)),
-        "target": torch.from_numpy(np.ascontiguousarray(target, dtype=np.float32)),
-        "R": torch.from_numpy(R),
-        "t": torch.from_numpy(t),
-        "obj_id": torch.tensor(obj_id, dtype=torch.int64),
-        "depth_add": torch.tensor(depth_add_m, dtype=torch.float32),
-        "frame": frame,
-        "valid": torch.tensor(True),
-    }
+    return Sample(
+        rgb=torch.from_numpy(normalize_rgb(rgb)),
+        points=torch.from_numpy(np.ascontiguousarray(pts, dtype=np.float32)),
+        choose=torch.from_numpy(choose),
+        model_points=torch.from_numpy(np.ascontiguousarray(model_points, dtype=np.float32)),
+        target=torch.from_numpy(np.ascontiguousarray(target, dtype=np.float32)),
+        R=torch.from_numpy(R),
+        t=torch.from_numpy(t),
+        obj_id=torch.tensor(obj_id, dtype=torch.int64),
+        depth_add=torch.tensor(depth_add_m, dtype=torch.float32),
+        frame=frame,
+        valid=torch.tensor(True),
+    )
 
 
 def placeholder_sample(
@@ -294,28 +296,22 @@ def placeholder_sample(
     frame: str,
     num_points: int,
     crop_size: int,
-) -> dict:
+) -> Sample:
     """A ``valid=False`` sample for a lost detection: zero inputs of the right shapes, the real
     ground truth (so the metrics can count the instance as a failure of its class)."""
     R = np.asarray(R, dtype=np.float32)
     t = np.asarray(t, dtype=np.float32)
     target = model_points @ R.T + t
-    return {
-        "rgb": torch.zeros(3, crop_size, crop_size),
-        "points": torch.zeros(num_points, 3),
-        "choose": torch.zeros(num_points, dtype=torch.int64),
-        "model_points": torch.from_numpy(np.ascontiguousarray(model_points, dtype=np.float32)),
-        "target": torch.from_numpy(np.ascontiguousarray(target, dtype=np.float32)),
-        "R": torch.from_numpy(R.copy()),
-        "t": torch.from_numpy(t.copy()),
-        "obj_id": torch.tensor(obj_id, dtype=torch.int64),
-        "depth_add": torch.tensor(float("nan")),
-        "frame": frame,
-        "valid": torch.tensor(False),
-    }
-
-
-# --------------------------------------------------------------------------------------------
-# The instance index and the dataset base class
-
-
+    return Sample(
+        rgb=torch.zeros(3, crop_size, crop_size),
+        points=torch.zeros(num_points, 3),
+        choose=torch.zeros(num_points, dtype=torch.int64),
+        model_points=torch.from_numpy(np.ascontiguousarray(model_points, dtype=np.float32)),
+        target=torch.from_numpy(np.ascontiguousarray(target, dtype=np.float32)),
+        R=torch.from_numpy(R.copy()),
+        t=torch.from_numpy(t.copy()),
+        obj_id=torch.tensor(obj_id, dtype=torch.int64),
+        depth_add=torch.tensor(float("nan")),
+        frame=frame,
+        valid=torch.tensor(False),
+    )

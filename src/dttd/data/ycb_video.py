@@ -214,7 +214,8 @@ class YCBVideoDataset(InstanceDataset):
         self.object_info_source = (self.root / MODELS_INFO, listed)
         default = listed_symmetric(self.root / MODELS_INFO, self.class_names, listed)
         self.symmetric_classes = resolve_symmetric(
-            self.options.symmetric_classes, [self.class_names[c] for c in default],
+            self.options.symmetric_classes,
+            [self.class_names[c] for c in default],
             self.class_names,
         )
         self._build(split_path, (self.objects_file,))
