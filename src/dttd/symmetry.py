@@ -121,7 +121,7 @@ def _discrete_group(generators: Sequence[np.ndarray]) -> list[np.ndarray]:
     group = [np.eye(4)]
     frontier = [np.eye(4)]
     while frontier:
-        new = []
+        new: list[np.ndarray] = []
         for g in frontier:
             for s in generators:
                 for cand in (g @ s, s @ g):
@@ -230,7 +230,8 @@ def _sym_from_json(entry: Mapping, disc_key: str, cont_key: str, where: str) -> 
         if axis.size != 3 or offset.size != 3 or not np.linalg.norm(axis) > 0:
             raise SymmetryError(f"{where}: {cont_key}[{i}] needs a non-zero 3-vector axis")
         axis = axis / np.linalg.norm(axis)
-        conts.append(ContinuousSymmetry(tuple(axis.tolist()), tuple(offset.tolist())))
+        (a0, a1, a2), (o0, o1, o2) = axis.tolist(), offset.tolist()  # 3-vectors (checked)
+        conts.append(ContinuousSymmetry((a0, a1, a2), (o0, o1, o2)))
     return Symmetries.of(mats, conts)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -104,7 +105,7 @@ def test_atomic_checkpoint_write_leaves_no_partial_file(tmp_path, monkeypatch):
     assert torch.equal(io.load_checkpoint(target)["a"], torch.ones(2))
 
     def broken_save(obj, f):
-        f.write(b"partial")
+        Path(f).write_bytes(b"partial")
         raise OSError("disk full")
 
     monkeypatch.setattr(torch, "save", broken_save)

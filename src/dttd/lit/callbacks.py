@@ -279,6 +279,7 @@ class AtomicCheckpointIO(TorchCheckpointIO):
     ) -> None:
         if storage_options is not None:
             raise TypeError("AtomicCheckpointIO takes no storage_options")
+        path = path if isinstance(path, str) else Path(path)  # Lightning's helpers: str | Path
         fs = get_filesystem(path)
         if fs.protocol not in ("file", ("file", "local")) and "file" not in fs.protocol:
             super().save_checkpoint(checkpoint, path)

@@ -27,7 +27,7 @@ import math
 import random
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import lightning.pytorch as pl
 import numpy as np
@@ -41,6 +41,9 @@ from dttd.lit.baseline import centroid_baseline
 from dttd.lit.outputs import to_builtin, write_test_outputs
 from dttd.lit.schedule import WarmupCosineLR
 from dttd.metrics.spec import logged_keys
+
+if TYPE_CHECKING:
+    from dttd.models import DTTDNet
 
 __all__ = ["METRIC_KEYS", "DTTDLitModule", "NonFiniteLossError", "shape_symmetry_table"]
 
@@ -80,7 +83,9 @@ class NonFiniteLossError(RuntimeError):
 
 def _rng_state() -> dict[str, Any]:
     """Global RNG states as tensors and builtins (loadable with ``torch.load(weights_only=True)``)."""
-    name, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002  (global RNG)
+    np_state = np.random.get_state(legacy=True)  # noqa: NPY002  (global RNG)
+    assert isinstance(np_state, tuple)  # legacy=True: the tuple form (MT19937)
+    name, keys, pos, has_gauss, cached = np_state
     version, internal, gauss = random.getstate()
     state = {
         "torch": torch.get_rng_state(),
@@ -117,6 +122,12 @@ class DTTDLitModule(pl.LightningModule):
             (see the module docstring); ``None``: stop.
     """
 
+    # Buffers registered in :meth:`setup` (non-persistent: rebuilt from the data).
+    symmetric_lut: torch.Tensor
+    shape_symmetry_lut: torch.Tensor
+    shape_symmetry_counts: torch.Tensor
+    shape_symmetry_valid: torch.Tensor
+
     def __init__(
         self,
         net: Mapping[str, Any],
@@ -131,16 +142,17 @@ class DTTDLitModule(pl.LightningModule):
         super().__init__()
         self.save_hyperparameters()
         from dttd.models import PoseLoss  # imported here: the model package is optional at import
+        from dttd.models.losses import CdlReference
 
         self.loss_fn = PoseLoss(
             w=float(loss["w"]),
             cdl_weight=float(cdl["weight"]),
-            cdl_reference=str(cdl["reference"]),
+            cdl_reference=cast(CdlReference, str(cdl["reference"])),  # PoseLoss validates it
             coord_weight=float(loss.get("coord_weight", 0.0)),
             symmetry_weight=float(loss.get("symmetry_weight", 0.02)),
             symmetry_target=str(loss.get("symmetry_target", "nearest")),
         )
-        self.net: torch.nn.Module | None = None
+        self.net: DTTDNet | None = None
         self.output_dir: Path | None = None  # where the test stage writes its tables
         self.test_summary: dict[str, Any] | None = None  # filled at the end of a test stage
         self.run_info: dict[str, Any] = {}  # extra fields for test/metrics.json
@@ -163,9 +175,9 @@ class DTTDLitModule(pl.LightningModule):
         """Instantiate the network for ``num_classes`` classes (once)."""
         if self.net is not None:
             return
-        net_cfg = {k: v for k, v in dict(self.hparams.net).items()}
+        net_cfg = {k: v for k, v in dict(self.hparams["net"]).items()}
         self.net = instantiate(net_cfg, num_classes=int(num_classes), _convert_="all")
-        self.hparams.num_classes = int(num_classes)
+        self.hparams["num_classes"] = int(num_classes)
 
     def _datamodule(self):
         dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
@@ -183,6 +195,7 @@ class DTTDLitModule(pl.LightningModule):
             self, "shape_symmetry_lut"
         ):
             # The copies come from the data (a checkpoint's own table is loaded over them).
+            assert self.net is not None
             self.net.set_symmetries(self.shape_symmetry_lut, self.shape_symmetry_counts)
 
     def setup(self, stage: str) -> None:
@@ -196,16 +209,17 @@ class DTTDLitModule(pl.LightningModule):
             # oneDNN's channels-last convolution backward corrupts the heap with one thread
             # (torch 2.13 CPU; DDP on CPU sets one thread per process): use the native kernels.
             rank_zero_warn("one CPU thread: disabling oneDNN (mkldnn) to avoid a torch crash")
-            torch.backends.mkldnn.enabled = False
+            # torch's stubs declare the flag as the ContextProp descriptor, not a bool.
+            torch.backends.mkldnn.enabled = False  # type: ignore[assignment]
         dm = self._datamodule()
         self.class_names = {int(k): str(v) for k, v in dm.class_names.items()}
         symmetric = [int(c) for c in dm.symmetric_classes]
-        num_classes = int(self.hparams.num_classes or dm.num_classes)
+        num_classes = int(self.hparams["num_classes"] or dm.num_classes)
         lut = torch.zeros(num_classes, dtype=torch.bool)
         lut[symmetric] = True
         self.register_buffer("symmetric_lut", lut, persistent=False)
         object_info = {int(k): v for k, v in getattr(dm, "object_info", {}).items()}
-        steps = int(self.hparams.loss.get("symmetry_steps", 36))
+        steps = int(self.hparams["loss"].get("symmetry_steps", 36))
         table, counts = shape_symmetry_table(object_info, num_classes, steps)
         self.register_buffer("shape_symmetry_lut", table, persistent=False)
         self.register_buffer("shape_symmetry_counts", counts, persistent=False)
@@ -226,12 +240,13 @@ class DTTDLitModule(pl.LightningModule):
 
     # ---------------------------------------------------------------- forward
     def forward(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        assert self.net is not None, "the network is built in configure_model"
         return self.net(batch["rgb"], batch["points"], batch["choose"], batch["obj_id"])
 
     def in_symmetry_warmup(self) -> bool:
         """True while training uses the shape-symmetry-aware loss (``loss.symmetry_warmup_epochs``,
         counted in optimiser steps so a fraction of an epoch works)."""
-        epochs = float(self.hparams.loss.get("symmetry_warmup_epochs", 0.0))
+        epochs = float(self.hparams["loss"].get("symmetry_warmup_epochs", 0.0))
         if epochs <= 0 or self._trainer is None or not self.training:
             return False
         batches = self.trainer.num_training_batches
@@ -248,7 +263,8 @@ class DTTDLitModule(pl.LightningModule):
 
     def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor | None:
         skip = self.nonfinite["action"] == "skip"
-        buffers = [(b, b.detach().clone()) for b in self.net.buffers()] if skip else None
+        assert self.net is not None, "the network is built in configure_model"
+        buffers = [(b, b.detach().clone()) for b in self.net.buffers()] if skip else []
         out = self(batch)
         parts = self._loss(out, batch)
         bs = int(batch["obj_id"].shape[0])
@@ -261,9 +277,10 @@ class DTTDLitModule(pl.LightningModule):
             with torch.no_grad():  # leave no trace of the batch (BatchNorm running statistics)
                 for buf, saved in buffers:
                     buf.copy_(saved)
-            return self._skip_batch(batch, batch_idx, parts, bad)
+            self._skip_batch(batch, batch_idx, parts, bad)
+            return None
         self._consecutive_skipped = 0
-        log = dict(on_step=True, on_epoch=True, batch_size=bs, sync_dist=True)
+        log: dict[str, Any] = dict(on_step=True, on_epoch=True, batch_size=bs, sync_dist=True)
         self.log("train/loss", parts["loss"], prog_bar=True, **log)
         self.log("train/loss_add", parts["add"], **log)
         self.log("train/loss_chamfer", parts["chamfer"], **log)
@@ -380,14 +397,16 @@ class DTTDLitModule(pl.LightningModule):
         valid = batch.get("valid")
         if valid is None or bool(valid.all()):
             self.val_loss.update(self._loss(out, batch)["loss"].float(), len(batch["obj_id"]))
+        assert self.net is not None
         R, t, _ = self.net.select_pose(out)
         self._update_pose_metric("val", R, t, batch)
 
     def test_step(self, batch: Mapping[str, Any], batch_idx: int) -> None:
         out = self(batch)
+        assert self.net is not None
         R, t, _ = self.net.select_pose(out)
         self._update_pose_metric("test", R, t, batch)
-        if self.hparams.baseline:
+        if self.hparams["baseline"]:
             R0, t0 = centroid_baseline(batch["points"])
             self._update_pose_metric("baseline", R0, t0, batch)
         self._test_frames.extend(str(f) for f in batch["frame"])
@@ -421,7 +440,7 @@ class DTTDLitModule(pl.LightningModule):
         metric = self._metric("test")
         results = metric.compute()
         per_instance = metric.per_instance()
-        baseline = self._metric("baseline").compute() if self.hparams.baseline else None
+        baseline = self._metric("baseline").compute() if self.hparams["baseline"] else None
         frames = self._gather_frames(self._test_frames)
         self._log_pooled("test", results["all"])
         if baseline is not None:
@@ -437,7 +456,8 @@ class DTTDLitModule(pl.LightningModule):
             return frames
         gathered: list[list[str] | None] = [None] * dist.get_world_size()
         dist.all_gather_object(gathered, frames)
-        return [f for part in gathered for f in part]  # rank order, as PoseMetrics' cat states
+        # Rank order, as PoseMetrics' cat states; all_gather_object has filled every slot.
+        return [f for part in cast("list[list[str]]", gathered) for f in part]
 
     def _write_test_outputs(self, metric, results, per_instance, frames, baseline) -> None:
         out_dir = Path(self.output_dir or self.trainer.default_root_dir) / "test"
@@ -446,10 +466,11 @@ class DTTDLitModule(pl.LightningModule):
         except Exception as err:  # a plot must never lose the tables
             self.print(f"accuracy-threshold plot failed: {err}")
             figure = None
+        assert self.net is not None and self.test_summary is not None
         run_info = {
-            "preset": self.hparams.preset,
-            "net": dict(self.hparams.net),
-            "cdl": dict(self.hparams.cdl),
+            "preset": self.hparams["preset"],
+            "net": dict(self.hparams["net"]),
+            "cdl": dict(self.hparams["cdl"]),
             "num_parameters": sum(p.numel() for p in self.net.parameters()),
             "world_size": self.trainer.world_size,
             **self.run_info,
@@ -491,7 +512,8 @@ class DTTDLitModule(pl.LightningModule):
 
     # ---------------------------------------------------------------- optimisation
     def configure_optimizers(self):
-        o = self.hparams.optim
+        o = self.hparams["optim"]
+        assert self.net is not None, "the network is built in configure_model"
         optimizer = torch.optim.AdamW(
             self.net.parameters(),
             lr=float(o["lr"]),
@@ -524,7 +546,7 @@ class DTTDLitModule(pl.LightningModule):
         run_ids = [lg.version for lg in self.loggers if isinstance(lg, WandbLogger)]
         checkpoint["dttd"] = {
             "loss_w": float(self.loss_fn.w),
-            "num_classes": self.hparams.num_classes,
+            "num_classes": self.hparams["num_classes"],
             "wandb_run_id": run_ids[0] if run_ids else None,
             "rng": _rng_state(),
             "nonfinite_skipped": int(self.nonfinite_skipped),
@@ -533,10 +555,10 @@ class DTTDLitModule(pl.LightningModule):
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         state = checkpoint.get("dttd", {})
         trained = (checkpoint.get("hyper_parameters") or {}).get("num_classes")
-        if trained is not None and self.hparams.num_classes not in (None, trained):
+        if trained is not None and self.hparams["num_classes"] not in (None, trained):
             raise ValueError(
                 f"{self.checkpoint_source or 'the checkpoint'}: its network has {trained} classes "
-                f"but this data has {self.hparams.num_classes}: it was trained on another dataset"
+                f"but this data has {self.hparams['num_classes']}: it was trained on another dataset"
             )
         if self._trainer is not None and self.trainer.state.fn == "fit":
             # Resuming continues the run's count (a test checkpoint must not replace it).

@@ -165,11 +165,11 @@ def write_test_outputs(
         raise ValueError(f"{len(frames)} frame ids for {n} per-instance results")
     paths["per_instance"] = out / "per_instance.csv"
     with open(paths["per_instance"], "w", newline="", encoding="utf-8") as f:
-        writer = csv.writer(f)
-        writer.writerow(["frame", "obj_id", "name", *(h for _, h, _ in PER_INSTANCE_COLUMNS)])
+        row_writer = csv.writer(f)
+        row_writer.writerow(["frame", "obj_id", "name", *(h for _, h, _ in PER_INSTANCE_COLUMNS)])
         for i in range(n):
             cls = int(inst["obj_id"][i])
-            writer.writerow(
+            row_writer.writerow(
                 [
                     frames[i] if frames is not None else "",
                     cls,

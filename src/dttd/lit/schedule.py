@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+from torch import Tensor
 from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LRScheduler
 
@@ -67,5 +68,5 @@ class WarmupCosineLR(LRScheduler):
             total_steps=self.total_steps,
         )
 
-    def get_lr(self) -> list[float]:
+    def get_lr(self) -> list[float | Tensor]:  # LRScheduler's signature (these are floats)
         return [self.current() for _ in self.optimizer.param_groups]

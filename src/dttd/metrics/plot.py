@@ -7,7 +7,7 @@ so it works in workers, tests and CI; ``fig.savefig(...)`` writes the file.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import torch
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -66,6 +66,7 @@ def plot_accuracy_curves(
             label=f"{label}, all (AUC {auc(values, max_threshold):.2f})",
         )
         if per_object:
+            assert class_names is not None  # per_object
             obj = torch.as_tensor(obj_id).reshape(-1)
             values = torch.as_tensor(values).reshape(-1)
             for k in sorted(set(obj.tolist())):
@@ -93,7 +94,7 @@ def plot_accuracy_curves(
     return fig, ax
 
 
-def plot_learning_curve(rows: list[Mapping[str, float]]):
+def plot_learning_curve(rows: Sequence[Mapping[str, float]]):
     """Validation ADD / ADD-S AUC (left) and median rotation errors (right) against minutes.
 
     ``rows``: :class:`dttd.lit.callbacks.LearningCurve` rows (``minutes`` plus ``val/...``

@@ -83,6 +83,9 @@ class PoseMetrics(Metric):
     # A block mixes accuracies and errors: each figure's direction is in dttd.metrics.spec.
     higher_is_better = None
     full_state_update = False
+    # List states (``add_state(..., default=[])``; the distances' are reached by name).
+    obj_id: list[torch.Tensor]
+    depth_add: list[torch.Tensor]
 
     def __init__(
         self,

@@ -44,7 +44,7 @@ class GlobalFilter(nn.Module):
 
     def filter_weight(self, n: int) -> torch.Tensor:
         """Complex filter ``(n//2 + 1, C)`` for an ``n``-point signal (resampled if needed)."""
-        w = self.complex_weight
+        w: torch.Tensor = self.complex_weight
         if w.shape[0] != n // 2 + 1:
             w = F.interpolate(
                 w.permute(1, 2, 0).reshape(1, -1, w.shape[0]),

@@ -16,7 +16,8 @@ differentiated.
 
 from __future__ import annotations
 
-from typing import Literal
+from collections.abc import Mapping
+from typing import Any, Literal
 
 import torch
 
@@ -85,7 +86,7 @@ def nearest_symmetric_target(
     t_gt: torch.Tensor,
     model_points: torch.Tensor,
     symmetries: torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """For each candidate pose, the symmetric copy of the ground truth it is closest to.
 
     The copies are ``(R_gt S_R, t_gt + R_gt S_t)`` for the transforms ``S`` of ``symmetries``;
@@ -267,8 +268,8 @@ class PoseLoss:
 
     def __call__(
         self,
-        out: dict,
-        batch: dict,
+        out: Mapping[str, Any],
+        batch: Mapping[str, Any],
         symmetric: torch.Tensor | None = None,
         w: float | None = None,
         symmetries: torch.Tensor | None = None,

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Literal
+from typing import Literal, cast
 
 import torch
 import torch.nn.functional as F
@@ -42,7 +42,7 @@ class BasicBlock(nn.Module):
         self.bn2 = nn.BatchNorm2d(out_ch) if bn else nn.Identity()
         self.downsample = None
         if stride != 1 or in_ch != out_ch:
-            layers = [nn.Conv2d(in_ch, out_ch, 1, stride, bias=False)]
+            layers: list[nn.Module] = [nn.Conv2d(in_ch, out_ch, 1, stride, bias=False)]
             if bn:
                 layers.append(nn.BatchNorm2d(out_ch))
             self.downsample = nn.Sequential(*layers)
@@ -193,7 +193,7 @@ class UpStage(nn.Module):
             B * N, 9, 9
         )
         neigh = torch.bmm(interp.to(patch.dtype), patch).view(B, N, 9 * C)  # (dy, dx, c) order
-        conv = self.conv[1]
+        conv = cast(nn.Conv2d, self.conv[1])  # (Upsample, Conv2d, PReLU)
         weight = conv.weight.permute(0, 2, 3, 1).reshape(conv.out_channels, 9 * C)
         return self.conv[2](F.linear(neigh, weight, conv.bias))
 
@@ -235,6 +235,8 @@ class RGBEncoder(nn.Module):
             ``"official_255"`` converts such input to what the official code feeds its network
             (mean/std applied to 0-255 values), for weights trained by the official release.
     """
+
+    _offset_255: torch.Tensor  # buffer
 
     def __init__(
         self,
@@ -298,7 +300,7 @@ class RGBEncoder(nn.Module):
         half = self._half_resolution(rgb, with_global)
         half, pooled = half if with_global else (half, None)
         x = self.up_3.at_pixels(half, choose.clamp(0, S * S - 1))
-        final = self.final[0]
+        final = cast(nn.Conv2d, self.final[0])
         out = self._finish(F.linear(x, final.weight.flatten(1), final.bias))
         return (out, pooled) if with_global else out
 

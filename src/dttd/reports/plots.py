@@ -166,7 +166,9 @@ def robustness_plot(
         x, y = [p[0] for p in pts], [p[1] for p in pts]
         err = [p[2] or 0.0 for p in pts]
         # The trivial baseline as a reference line, not a method.
-        style = dict(color="0.45", linestyle="--") if label == BASELINE_LABEL else {}
+        style: dict[str, Any] = (
+            dict(color="0.45", linestyle="--") if label == BASELINE_LABEL else {}
+        )
         ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=label, **style)
     _reference_lines(ax)
     ax.set(

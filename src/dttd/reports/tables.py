@@ -108,8 +108,9 @@ def collect(jobs: Sequence[Job], root: str | os.PathLike) -> list[JobResult]:
 # --------------------------------------------------------------------------------------------
 # Statistics
 # --------------------------------------------------------------------------------------------
-def mean_std(values: Sequence[float]) -> tuple[float | None, float | None]:
-    """Mean and sample std (ddof 1; None for fewer than 2 values) of the finite values."""
+def mean_std(values: Sequence[float | None]) -> tuple[float | None, float | None]:
+    """Mean and sample std (ddof 1; None for fewer than 2 values) of the finite values (None
+    entries are skipped)."""
     finite = [float(v) for v in values if v is not None and math.isfinite(float(v))]
     if not finite:
         return None, None
@@ -136,6 +137,7 @@ class TableRow:
         return [r for r in self.results if r.done]
 
     def _figures(self, result: JobResult) -> Mapping[str, Any]:
+        assert result.metrics is not None  # a finished job's
         return (result.metrics.get("baseline") or {}) if self.is_baseline else result.metrics
 
     def stat(self, key: str, block: str = "all") -> tuple[float | None, float | None]:
@@ -201,6 +203,7 @@ def _baseline_rows(rows: Iterable[TableRow]) -> dict[tuple, TableRow]:
     out: dict[tuple, TableRow] = {}
     for row in rows:
         for result in row.finished:
+            assert result.metrics is not None  # finished
             if not (result.metrics.get("baseline") or {}).get("all"):
                 continue
             group = ("__baseline__", row.params)
@@ -257,10 +260,14 @@ def _data_description(config: Mapping[str, Any]) -> str:
 
 def provenance(results: Sequence[JobResult], root: str | os.PathLike = "") -> list[str]:
     """Lines saying which preset, data, points and seeds the measured figures come from."""
-    presets, data, seeds, points = {}, {}, set(), set()
+    presets: dict[str, str] = {}
+    data: dict[str, None] = {}  # insertion-ordered set
+    seeds: set[str] = set()
+    points: set[tuple[Any, Any]] = set()
     for r in results:
         if not r.done:
             continue
+        assert r.metrics is not None  # done
         config = r.config or {}
         preset = (r.metrics.get("run") or {}).get("preset") or config.get("preset", "?")
         presets[preset] = config.get("preset_description", "")
@@ -466,9 +473,8 @@ def _object_order(names: Sequence[str]) -> list[str]:
     from dttd.data.synthetic.objects import OBJECTS
 
     rank = {spec.name: spec.id for spec in OBJECTS.values()}
-    if any(n in rank for n in names):
-        names = set(names) | set(rank)
-    return sorted(names, key=lambda n: (rank.get(n, math.inf), n))
+    pool = set(names) | set(rank) if any(n in rank for n in names) else names
+    return sorted(pool, key=lambda n: (rank.get(n, math.inf), n))
 
 
 @dataclass
@@ -492,7 +498,7 @@ class PerObjectTable:
 
 def build_per_object_table(table: Table) -> PerObjectTable:
     """The per-object view of ``table``'s rows (rows with swept values are labelled by them)."""
-    names = set()
+    names: set[str] = set()
     for row in table.method_rows:
         for r in row.finished:
             names.update(e.get("object") for e in r.per_object or [] if e.get("object"))

@@ -91,14 +91,15 @@ class SyntheticConfig:
     lidar: LidarNoiseConfig = field(default_factory=LidarNoiseConfig)
 
     def __post_init__(self) -> None:
-        self.objects_per_frame = tuple(int(x) for x in self.objects_per_frame)
+        per_frame = tuple(int(x) for x in self.objects_per_frame)
         self.object_ids = tuple(int(x) for x in self.object_ids)
         if isinstance(self.lidar, dict):
             self.lidar = _from_dict(LidarNoiseConfig, self.lidar, "lidar")
-        lo, hi = self.objects_per_frame if len(self.objects_per_frame) == 2 else (0, -1)
+        lo, hi = per_frame if len(per_frame) == 2 else (0, -1)
         if not 1 <= lo <= hi:
             raise ValueError(f"objects_per_frame must be (min, max) with 1 <= min <= max, got "
-                             f"{self.objects_per_frame}")  # fmt: skip
+                             f"{per_frame}")  # fmt: skip
+        self.objects_per_frame = (lo, hi)
         unknown = sorted(set(self.object_ids) - set(OBJECTS))
         if unknown or not self.object_ids:
             raise ValueError(f"object_ids: unknown ids {unknown}; known {sorted(OBJECTS)}")

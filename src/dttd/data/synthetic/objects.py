@@ -14,6 +14,7 @@ from functools import cache
 
 import numpy as np
 import trimesh
+from trimesh.visual import ColorVisuals
 
 from dttd.symmetry import ContinuousSymmetry, ObjectInfo, Symmetries, object_diameter
 
@@ -128,7 +129,9 @@ def _shape_mesh(spec: ObjectSpec) -> trimesh.Trimesh:
         body.apply_translation([0, 0, -h * 0.125])
         cap = trimesh.creation.cylinder(radius=r * 1.12, height=h * 0.25, sections=24)
         cap.apply_translation([0, 0, h * 0.375])
-        return trimesh.util.concatenate([body, cap])
+        marker = trimesh.util.concatenate([body, cap])
+        assert isinstance(marker, trimesh.Trimesh)  # a concatenation of Trimeshes
+        return marker
     if spec.shape == "bottle":
         z = np.array([0, 0, 0.01, 0.62, 0.72, 0.84, 0.86, 0.97, 1.0, 1.0]) * h
         rad = np.array([0, 1, 1, 1, 0.75, 0.42, 0.45, 0.45, 0.45, 0]) * r
@@ -239,6 +242,7 @@ def build_object_mesh(obj_id: int, texture_style: str = "repeating") -> trimesh.
         mesh = trimesh.Trimesh(v, f, process=True)
         mesh.apply_translation(-mesh.bounds.mean(axis=0))
     rng = np.random.default_rng(1000 + obj_id)  # fixed: the object set never depends on the seed
+    assert isinstance(mesh.visual, ColorVisuals)  # a plain mesh's (or its copy's) colours
     mesh.visual.face_colors = _face_colors(spec, mesh, rng, texture_style)
     return mesh
 

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
+from trimesh.visual import ColorVisuals
 
 from dttd.geometry import pose_matrix_np, random_rotation_np
 
@@ -370,6 +371,7 @@ def render_scene(
     for obj_id, T in scene.poses.items():
         sel = owner == obj_id
         mesh = build_object_mesh(obj_id, texture_style)
+        assert isinstance(mesh.visual, ColorVisuals)  # built with face colours
         surf[sel] = mesh.visual.face_colors[face[sel], :3]
         normal[sel] = mesh.face_normals[face[sel]] @ T[:3, :3].T
     for k, bg in enumerate(scene.backgrounds):
