@@ -32,7 +32,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import yaml
 
@@ -60,11 +60,14 @@ CONF_DIR = REPO / "conf"
 SWEEPS_DIR = REPO / "sweeps"
 TRAIN_SCRIPT = REPO / "src" / "train.py"
 
-#: Scale name -> the overrides that select it (part of every job's identity).
+#: Scale name -> the overrides that select it (part of every job's identity). The tiny scale
+#: is the cpu scale's smoke test, so it sweeps the same data (ablation_cpu selects
+#: ``data=synthetic``; ``experiment=tiny`` alone keeps the main job's tabletop scenes): the
+#: ablation tables and the robustness sweep then share their identical jobs at both scales.
 SCALES: dict[str, tuple[str, ...]] = {
     "cpu": ("experiment=ablation_cpu",),
     "paper": ("experiment=paper",),
-    "tiny": ("experiment=tiny",),
+    "tiny": ("experiment=tiny", "data=synthetic"),
 }
 
 #: Overrides added to every launched job that do not change its result (not part of the key).
@@ -304,7 +307,7 @@ def identity_of(cfg: Any) -> dict:
     """
     from omegaconf import OmegaConf
 
-    plain = OmegaConf.to_container(cfg, resolve=True)
+    plain = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))  # a config: a dict
     for key in _IGNORED_KEYS:
         plain.pop(key, None)
     for key in _IGNORED_CALLBACKS:
@@ -335,7 +338,7 @@ def _synthetic_dataset_name(cfg: Any) -> str | None:
         return None
     from dttd.data.synthetic import SyntheticConfig, config_hash
 
-    synthetic = OmegaConf.to_container(cfg.data.synthetic, resolve=True)
+    synthetic = cast(dict[str, Any], OmegaConf.to_container(cfg.data.synthetic, resolve=True))
     return f"synthetic-{config_hash(SyntheticConfig.from_dict(synthetic))}"
 
 
@@ -668,7 +671,7 @@ def run_job(job: Job, root: Path, options: RunOptions = RunOptions()) -> JobStat
         # A corrupt result of an earlier run: keep it for inspection, never count it as done.
         os.replace(metrics, metrics.with_name("metrics.json.corrupt"))
     command = launch_command(job, directory, options.runtime, options.launcher)
-    record = {
+    record: dict[str, Any] = {
         "key": job.key,
         "sweep": job.sweep,
         "row": job.row,
