@@ -5,14 +5,15 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig
 
 import dttd.lit.config  # noqa: F401  (registers schemas and resolvers)
+
+from ..compose import compose_config
 
 REPO = Path(__file__).resolve().parents[2]
 CONF = REPO / "conf"
@@ -22,19 +23,6 @@ PYTHON = sys.executable
 TINY = ("experiment=tiny", "logger=none")
 #: Training only (src/eval.py has no callbacks group): no progress-bar redraws in test logs.
 QUIET_TRAIN = ("callbacks.progress_bar.refresh_rate=0",)
-
-
-def compose_config(
-    overrides: Sequence[str], output_dir: Path, data_dir: Path, name: str = "train"
-) -> DictConfig:
-    """Compose ``conf/<name>.yaml`` as the entry point would, with the run-time paths filled in."""
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose(name, overrides=list(overrides))
-    with open_dict(cfg):
-        cfg.paths.output_dir = str(output_dir)
-        cfg.paths.work_dir = str(REPO)
-        cfg.paths.data_dir = str(data_dir)
-    return cfg
 
 
 @pytest.fixture(scope="session")

@@ -9,14 +9,13 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from omegaconf import open_dict
 
 from dttd.lit.callbacks import AtomicCheckpointIO
 from dttd.lit.config import ConfigError
 from dttd.lit.run import CheckpointError, check_resume_config, evaluate, read_checkpoint, train
 
-from .train_support import REPO, compose_train, tiny_data
+from ..compose import compose_config
+from .train_support import compose_train, tiny_data
 
 
 @pytest.fixture(scope="module")
@@ -86,11 +85,8 @@ def test_eval_refuses_truncated_checkpoint_end_to_end(fault_case, trained, tmp_p
     run = tmp_path / "run" / "checkpoints"
     run.mkdir(parents=True)
     bad = _bad_file("truncated", good, run / "last.ckpt")
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-        cfg = compose("eval", overrides=["experiment=tiny", "logger=none", f"ckpt_path={bad}"])
-    with open_dict(cfg):
-        cfg.paths.output_dir = str(tmp_path / "ev")
-        cfg.paths.data_dir = str(data)
+    overrides = ["experiment=tiny", "logger=none", f"ckpt_path={bad}"]
+    cfg = compose_config(overrides, tmp_path / "ev", data, name="eval")
     with fault_case.expect_error("src/eval.py on a truncated .ckpt", ConfigError, mentions=[bad]):
         evaluate(cfg)
 

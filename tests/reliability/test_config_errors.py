@@ -15,13 +15,14 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
-from omegaconf import OmegaConf, open_dict
+from omegaconf import OmegaConf
 
 import dttd.lit.config  # noqa: F401  (registers the schemas and resolvers)
 from dttd.lit import run as lit_run
-from dttd.lit.config import ConfigError
+from dttd.lit.config import ConfigError, resolved_container
+
+from ..compose import compose_config
 
 REPO = Path(__file__).resolve().parents[2]
 CONF = REPO / "conf"
@@ -31,13 +32,7 @@ TINY = ["experiment=tiny", "logger=none", "callbacks.progress_bar.refresh_rate=0
 def _compose(overrides, tmp_path: Path, name: str = "train", base=None):
     if base is None:
         base = TINY if name == "train" else ["experiment=tiny", "logger=none"]
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose(name, overrides=[*base, *overrides])
-    with open_dict(cfg):
-        cfg.paths.output_dir = str(tmp_path / "run")
-        cfg.paths.data_dir = str(tmp_path / "data")
-        cfg.paths.work_dir = str(REPO)
-    return cfg
+    return compose_config([*base, *overrides], tmp_path / "run", tmp_path / "data", name=name)
 
 
 @pytest.fixture
@@ -162,7 +157,8 @@ def _fake_training_run(run_dir: Path, cfg, net_cfg=None) -> Path:
     (run_dir / ".hydra").mkdir(parents=True)
     (run_dir / "checkpoints").mkdir()
     OmegaConf.save(cfg, run_dir / ".hydra" / "config.yaml")
-    module = DTTDLitModule(**lit_run._module_kwargs(net_cfg if net_cfg is not None else cfg))
+    resolved = resolved_container(net_cfg if net_cfg is not None else cfg)
+    module = DTTDLitModule(**lit_run._module_kwargs(resolved))
     ckpt = run_dir / "checkpoints" / "best.ckpt"
     torch.save({"state_dict": {}, "pytorch-lightning_version": "2.6.6", "epoch": 0,
                 "global_step": 0, "hyper_parameters": dict(module.hparams),

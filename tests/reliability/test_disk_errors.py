@@ -16,26 +16,21 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from omegaconf import open_dict
 
 import dttd.lit.config  # noqa: F401  (registers the schemas and resolvers)
 from dttd.lit import callbacks as lit_callbacks
+from dttd.lit import disk as lit_disk
 from dttd.lit import run as lit_run
 from dttd.lit.module import DTTDLitModule
+
+from ..compose import compose_config
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = ["experiment=tiny", "logger=none", "callbacks.progress_bar.refresh_rate=0"]
 
 
 def _cfg(output_dir: Path, data_dir: Path, *overrides: str):
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[*TINY, *overrides])
-    with open_dict(cfg):
-        cfg.paths.output_dir = str(output_dir)
-        cfg.paths.data_dir = str(data_dir)
-        cfg.paths.work_dir = str(REPO)
-    return cfg
+    return compose_config([*TINY, *overrides], output_dir, data_dir)
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +48,7 @@ def test_output_dir_not_creatable(fault_case, tmp_path):
     blocker.write_text("a regular file")
     out = blocker / "out"
     with fault_case.expect_error(
-        "disk: output dir under a regular file", lit_run.OutputDirError, mentions=[out],
+        "disk: output dir under a regular file", lit_disk.OutputDirError, mentions=[out],
         match="not writable",
     ):  # fmt: skip
         lit_run.train(_cfg(out, tmp_path / "data"))
@@ -82,7 +77,7 @@ def test_output_dir_read_only(fault_case, tmp_path):
         out = ro / "run"
         case = "disk: output dir in a read-only directory (chmod 500)"
     try:
-        with fault_case.expect_error(case, lit_run.OutputDirError, mentions=[out],
+        with fault_case.expect_error(case, lit_disk.OutputDirError, mentions=[out],
                                      match="not writable"):  # fmt: skip
             lit_run.train(_cfg(out, tmp_path / "data"))
     finally:
@@ -104,12 +99,12 @@ def test_too_little_free_space_refused_before_work(fault_case, tmp_path, monkeyp
     monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(2**30, 2**30 - 5 * 2**20, 5 * 2**20))
     out = tmp_path / "run"
     with fault_case.expect_error("disk: almost full before the run (5 MB free)",
-                                 lit_run.OutputDirError, mentions=[out, "5 MB free"],
+                                 lit_disk.OutputDirError, mentions=[out, "5 MB free"],
                                  match="full"):  # fmt: skip
         lit_run.train(_cfg(out, tmp_path / "data"))
     assert not (tmp_path / "data").exists()
     monkeypatch.setenv("DTTD_MIN_FREE_MB", "1")  # the minimum is adjustable
-    lit_run.check_output_dir(out)
+    lit_disk.check_output_dir(out)
 
 
 def test_disk_fills_up_while_saving_a_checkpoint(fault_case, tmp_path, data_dir, monkeypatch):
@@ -127,9 +122,9 @@ def test_disk_fills_up_while_saving_a_checkpoint(fault_case, tmp_path, data_dir,
     monkeypatch.setattr(lit_callbacks.torch, "save", filling_disk)
     cfg = _cfg(out, data_dir, "trainer.max_epochs=2")
     with fault_case.expect_error("disk: fills up while saving the epoch-2 checkpoint",
-                                 lit_run.DiskFullError, mentions=[out, "last.ckpt"],
+                                 lit_disk.DiskFullError, mentions=[out, "last.ckpt"],
                                  match="disk full"):  # fmt: skip
-        with lit_run.disk_errors(cfg.paths.output_dir):  # what src/train.py wraps train() in
+        with lit_disk.disk_errors(cfg.paths.output_dir):  # what src/train.py wraps train() in
             lit_run.train(cfg)
     last = out / "checkpoints" / "last.ckpt"
     monkeypatch.setattr(lit_callbacks.torch, "save", real_save)
@@ -156,8 +151,8 @@ def test_disk_fills_up_while_writing_test_tables(fault_case, tmp_path, data_dir,
     monkeypatch.setattr(DTTDLitModule, "_write_test_outputs", full)
     cfg = _cfg(out, data_dir)
     with fault_case.expect_error("disk: fills up while writing the test tables",
-                                 lit_run.DiskFullError, mentions=[out, "metrics.json"],
+                                 lit_disk.DiskFullError, mentions=[out, "metrics.json"],
                                  match="disk full"):  # fmt: skip
-        with lit_run.disk_errors(cfg.paths.output_dir):
+        with lit_disk.disk_errors(cfg.paths.output_dir):
             lit_run.train(cfg)
     assert (out / "checkpoints" / "last.ckpt").is_file()

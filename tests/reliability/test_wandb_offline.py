@@ -22,14 +22,14 @@ REPO = Path(__file__).resolve().parents[2]
 DEAD_SERVER = "http://127.0.0.1:9"  # the discard port: nothing listens, connections are refused
 TINY = ("experiment=tiny", "callbacks.progress_bar.refresh_rate=0")
 
-#: Starts the configured loggers exactly as a run does (dttd.lit.run._build_loggers) and reports
+#: Starts the configured loggers exactly as a run does (dttd.lit.loggers.build_loggers) and reports
 #: what it got and how long it took, as one JSON line per case.
 BUILD_LOGGERS = r"""
 import json, os, sys, time, warnings
 from hydra import compose, initialize_config_dir
 from omegaconf import open_dict
 import dttd.lit.config  # noqa: F401
-from dttd.lit.run import _build_loggers
+from dttd.lit.loggers import build_loggers
 
 conf, out, cases = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
 for name, overrides, env in cases:
@@ -45,7 +45,7 @@ for name, overrides, env in cases:
     start = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        (logger,) = _build_loggers(cfg, None)
+        (logger,) = build_loggers(cfg, None)
     seconds = time.perf_counter() - start
     run = logger.experiment
     mode = getattr(run.settings, "mode", "?")

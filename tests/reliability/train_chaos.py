@@ -54,9 +54,10 @@ class KillAt(pl.Callback):
                     buffer = io.BytesIO()
                     real_save(obj, buffer)
                     data = buffer.getvalue()
-                    f.write(data[: len(data) // 2])
-                    f.flush()
-                    os.fsync(f.fileno())
+                    with open(f, "wb") as out:  # the atomic writer's temporary file
+                        out.write(data[: len(data) // 2])
+                        out.flush()
+                        os.fsync(out.fileno())
                     _die()
 
                 torch.save = half_save

@@ -11,10 +11,11 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig
 
 import dttd.lit.config  # noqa: F401  (registers schemas and resolvers)
+
+from ..compose import compose_config
 
 REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
@@ -23,15 +24,10 @@ _DATA: dict[str, Path] = {}
 
 
 def compose_train(overrides: Sequence[str], output_dir: Path, data_dir: Path) -> DictConfig:
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-        groups = {o.split("=", 1)[0] for o in overrides}
-        base = [o for o in TINY if o.split("=", 1)[0] not in groups]
-        cfg = compose("train", overrides=[*base, *overrides])
-    with open_dict(cfg):
-        cfg.paths.output_dir = str(output_dir)
-        cfg.paths.work_dir = str(REPO)
-        cfg.paths.data_dir = str(data_dir)
-    return cfg
+    """A tiny training config (``overrides`` replace the tiny defaults of the same key)."""
+    groups = {o.split("=", 1)[0] for o in overrides}
+    base = [o for o in TINY if o.split("=", 1)[0] not in groups]
+    return compose_config([*base, *overrides], output_dir, data_dir)
 
 
 def tiny_data(tmp_path_factory) -> Path:

@@ -38,7 +38,7 @@ from lightning.pytorch.utilities import rank_zero_warn
 from torchmetrics import MeanMetric
 
 from dttd.lit.baseline import centroid_baseline
-from dttd.lit.outputs import to_builtin, write_test_outputs
+from dttd.lit.outputs import per_object_rows, to_builtin, write_test_outputs
 from dttd.lit.schedule import WarmupCosineLR
 from dttd.metrics.spec import logged_keys
 
@@ -488,21 +488,20 @@ class DTTDLitModule(pl.LightningModule):
             figure=figure,
         )
         self.test_summary["paths"] = {k: str(v) for k, v in paths.items()}
-        self._log_media(paths, figure)
+        self._log_media(results, paths)
         if figure is not None:
             import matplotlib.pyplot as plt
 
             plt.close(figure)
 
-    def _log_media(self, paths: Mapping[str, Path], figure) -> None:
-        import json
-
+    def _log_media(self, results: Mapping[str, Any], paths: Mapping[str, Path]) -> None:
+        """The per-object table and the accuracy curve to W&B (the rows just written)."""
         from lightning.pytorch.loggers import WandbLogger
 
+        rows = per_object_rows(results)
         for logger in self.loggers:
             if not isinstance(logger, WandbLogger):
                 continue
-            rows = json.loads(Path(paths["per_object_json"]).read_text())
             columns = list(rows[0].keys()) if rows else []
             logger.log_table(
                 key="test/per_object", columns=columns, data=[list(r.values()) for r in rows]

@@ -6,20 +6,18 @@ compose API, and so the entry points stay thin.
 
 from __future__ import annotations
 
-import contextlib
-import os
 import time
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import lightning.pytorch as pl
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
-from lightning.pytorch.loggers import Logger, WandbLogger
+from lightning.pytorch.loggers import WandbLogger
 from lightning.pytorch.utilities import rank_zero_info, rank_zero_only, rank_zero_warn
 from omegaconf import DictConfig, OmegaConf, open_dict
 
@@ -32,6 +30,8 @@ from dttd.lit.config import (
     resolved_container,
     validate_config,
 )
+from dttd.lit.disk import check_output_dir
+from dttd.lit.loggers import build_loggers, finish_loggers
 from dttd.lit.module import DTTDLitModule
 from dttd.utils.console import print_config_tree, print_preset, print_summary
 
@@ -58,15 +58,15 @@ def build_datamodule(data_cfg: DictConfig) -> pl.LightningDataModule:
     return instantiate(data_cfg)
 
 
-def _module_kwargs(cfg: DictConfig) -> dict[str, Any]:
-    resolved = resolved_container(cfg)
+def _module_kwargs(resolved: dict[str, Any]) -> dict[str, Any]:
+    """DTTDLitModule's arguments from the resolved config (:func:`resolved_container`)."""
     return {
         "net": resolved["model"],
         "cdl": resolved["cdl"],
         "loss": resolved["loss"],
         "optim": resolved["optim"],
-        "preset": str(cfg.preset),
-        "baseline": bool(cfg.baseline),
+        "preset": str(resolved["preset"]),
+        "baseline": bool(resolved["baseline"]),
         "nonfinite": resolved.get("nonfinite_loss"),
     }
 
@@ -74,7 +74,7 @@ def _module_kwargs(cfg: DictConfig) -> dict[str, Any]:
 def check_resume_config(path: str | Path, checkpoint: dict[str, Any], cfg: DictConfig) -> None:
     """Refuse to resume a checkpoint of another network; warn on other changed hyperparameters."""
     trained = checkpoint["hyper_parameters"]
-    asked = _module_kwargs(cfg)
+    asked = _module_kwargs(resolved_container(cfg))
     net_diff = _diff(trained["net"], asked["net"])
     if net_diff:
         raise CheckpointError(
@@ -99,130 +99,11 @@ def _diff(a: Any, b: Any) -> list[str]:
     return sorted(str(k) for k in set(a) | set(b) if a.get(k) != b.get(k))
 
 
-def _build_loggers(cfg: DictConfig, resume_run_id: str | None) -> list[Logger]:
-    """The configured loggers, started. W&B never blocks the run: an online W&B run without an
-    API key or without a reachable server falls back to offline logging (with a warning), so the
-    run goes on and its local outputs are written; ``wandb sync`` uploads it later."""
-    if not cfg.get("logger"):
-        return []
-    logger_cfg = cfg.logger.copy()
-    if resume_run_id and "wandb" in logger_cfg:
-        with open_dict(logger_cfg):
-            logger_cfg.wandb.id = resume_run_id
-            logger_cfg.wandb.resume = "allow"
-    hparams = resolved_container(cfg)
-    loggers = []
-    for node in logger_cfg.values():
-        if not (isinstance(node, DictConfig) and "_target_" in node):
-            continue
-        if _is_wandb(node):
-            loggers.append(_start_wandb(node, hparams))
-            continue
-        logger = instantiate(node)
-        logger.log_hyperparams(hparams)
-        loggers.append(logger)
-    return loggers
-
-
-#: Seconds to wait for the W&B server (connection probe, then ``wandb.init``) before going offline.
-WANDB_CONNECT_TIMEOUT = 5.0
-WANDB_INIT_TIMEOUT = 30  # WANDB_INIT_TIMEOUT in the environment wins
-
-
-def _is_wandb(node: DictConfig) -> bool:
-    return str(node.get("_target_", "")).rsplit(".", 1)[-1] == "WandbLogger"
-
-
-def _wandb_offline(node: DictConfig) -> bool:
-    mode = os.environ.get("WANDB_MODE", "").lower()
-    return bool(node.get("offline")) or mode in ("offline", "dryrun", "disabled")
-
-
-def _wandb_online_problem() -> str | None:
-    """Why an online W&B run cannot start here (no API key, server unreachable), or None."""
-    import netrc
-    import socket
-    from urllib.parse import urlsplit
-
-    url = os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai").rstrip("/")
-    parts = urlsplit(url if "://" in url else f"https://{url}")
-    host = parts.hostname or "api.wandb.ai"
-    if not (os.environ.get("WANDB_API_KEY") or os.environ.get("WANDB_IDENTITY_TOKEN_FILE")):
-        try:
-            path = os.environ.get("NETRC") or os.path.join(os.path.expanduser("~"), ".netrc")
-            found = netrc.netrc(path).authenticators(host) if os.path.isfile(path) else None
-        except (OSError, netrc.NetrcParseError):
-            found = None
-        if not found:
-            return f"no W&B API key for {host} (set WANDB_API_KEY or run `wandb login`)"
-    if any(os.environ.get(v) for v in ("HTTPS_PROXY", "https_proxy", "HTTP_PROXY", "http_proxy",
-                                       "ALL_PROXY", "all_proxy")):  # fmt: skip
-        return None  # the connection goes through a proxy: let wandb.init (bounded) find out
-    port = parts.port or (80 if parts.scheme == "http" else 443)
-    try:
-        with socket.create_connection((host, port), timeout=WANDB_CONNECT_TIMEOUT):
-            return None
-    except OSError as err:
-        return f"the W&B server {url} is unreachable ({err})"
-
-
-def _offline_wandb_node(node: DictConfig) -> DictConfig:
-    offline = node.copy()
-    with open_dict(offline):
-        offline.offline = True
-        offline.mode = "offline"  # explicit: wandb keeps the settings of a failed online start
-        if "log_model" in offline:
-            offline.log_model = False  # nothing can be uploaded offline
-    return offline
-
-
-def _start_wandb(node: DictConfig, hparams: dict) -> Logger:
-    """A started W&B logger: online if asked and possible, else offline (with a warning)."""
-    online = not _wandb_offline(node)
-    problem = _wandb_online_problem() if online else None
-    if problem:
-        rank_zero_warn(f"W&B: {problem}; logging OFFLINE instead (upload later: wandb sync).")
-        node, online = _offline_wandb_node(node), False
-    if online:
-        os.environ.setdefault("WANDB_INIT_TIMEOUT", str(WANDB_INIT_TIMEOUT))
-    logger = instantiate(node)
-    try:
-        logger.log_hyperparams(hparams)  # starts the W&B run (wandb.init)
-    except Exception as err:  # wandb raises UsageError, CommError, AuthenticationError, ...
-        if not online:
-            raise
-        first = (str(err).strip().splitlines() or [""])[0]
-        rank_zero_warn(
-            f"W&B: the online run could not start ({type(err).__name__}: {first}); "
-            "logging OFFLINE instead (upload later: wandb sync)."
-        )
-        _finish_wandb_quietly()
-        logger = instantiate(_offline_wandb_node(node))
-        logger.log_hyperparams(hparams)
-    return logger
-
-
-def _finish_wandb_quietly() -> None:
-    try:
-        import wandb
-
-        if wandb.run is not None:
-            wandb.finish(exit_code=1)
-    except Exception:  # a failed online start may leave nothing to finish
-        pass
-
-
-def _finish(loggers: Sequence[Logger]) -> None:
-    """Flush and close the loggers (a W&B run is finished so its files are complete)."""
-    for logger in loggers:
-        logger.finalize("success")
-        if isinstance(logger, WandbLogger) and rank_zero_only.rank == 0:
-            logger.experiment.finish()
-
-
-def _prepare_run(cfg: DictConfig, schema: type) -> Path:
-    """Validate, print and save the config; seed; return the run's output directory."""
+def _prepare_run(cfg: DictConfig, schema: type) -> tuple[Path, dict[str, Any]]:
+    """Validate, print and save the config; seed; return the run's output directory and the
+    resolved config (resolved once: the saved file, the module and the loggers all get it)."""
     validate_config(cfg, schema)
+    resolved = resolved_container(cfg)
     if cfg.extras.ignore_warnings:
         warnings.filterwarnings("ignore", message=".*does not have many workers.*")
         warnings.filterwarnings("ignore", message=".*recommended to use `self.log.*sync_dist.*")
@@ -231,82 +112,12 @@ def _prepare_run(cfg: DictConfig, schema: type) -> Path:
     print_preset(cfg)
     if cfg.extras.print_config:
         print_config_tree(cfg, save_to=output_dir / "config_tree.log")
-    if rank_zero_only.rank == 0:
-        OmegaConf.save(resolved_container(cfg), output_dir / "config_resolved.yaml")
+    # `rank` is set on the function at import by lightning; its overloaded stub lacks it
+    if rank_zero_only.rank == 0:  # type: ignore[attr-defined]
+        OmegaConf.save(resolved, output_dir / "config_resolved.yaml")
     if cfg.seed is not None:
         pl.seed_everything(int(cfg.seed), workers=True)
-    return output_dir
-
-
-class OutputDirError(ConfigError):
-    """The run's output directory cannot hold the run: not creatable, not writable, disk full."""
-
-
-class DiskFullError(OSError):
-    """The disk filled up while the run wrote its outputs (the message names the directory)."""
-
-
-#: A run refuses to start with less free space than this (MB) on its output directory's disk;
-#: the environment variable DTTD_MIN_FREE_MB overrides it (0: no check).
-MIN_FREE_MB = 100
-
-
-def check_output_dir(output_dir: Path) -> None:
-    """Create ``output_dir`` and make sure it is writable and has room, before any work starts."""
-    import shutil
-    import tempfile
-
-    try:
-        output_dir.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=output_dir)
-        try:
-            os.write(fd, b"x")
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-            os.unlink(probe)
-    except OSError as err:
-        raise OutputDirError(
-            f"the output directory {output_dir} is not writable: {err.strerror or err} "
-            f"({err.filename or output_dir}). Choose another with hydra.run.dir=... (or "
-            "paths.output_dir=...)."
-        ) from None
-    minimum = float(os.environ.get("DTTD_MIN_FREE_MB", MIN_FREE_MB))
-    free_mb = shutil.disk_usage(output_dir).free / 2**20
-    if minimum > 0 and free_mb < minimum:
-        raise OutputDirError(
-            f"the disk of the output directory {output_dir} is (nearly) full: {free_mb:.0f} MB "
-            f"free, a run needs at least {minimum:.0f} MB for its checkpoints and tables. Free "
-            "some space or choose another directory (DTTD_MIN_FREE_MB sets the minimum)."
-        )
-
-
-@contextlib.contextmanager
-def disk_errors(output_dir: str | os.PathLike) -> Iterator[None]:
-    """Turn "no space left on device" (and quota) errors into :class:`DiskFullError` naming the
-    output directory, the file being written and the checkpoints that are still intact."""
-    import errno
-    import shutil
-
-    try:
-        yield
-    except OSError as err:
-        if err.errno not in (errno.ENOSPC, errno.EDQUOT) or isinstance(err, DiskFullError):
-            raise
-        out = Path(output_dir)
-        try:
-            free = f"{shutil.disk_usage(out).free / 2**20:.0f} MB free now"
-        except OSError:
-            free = "free space unknown"
-        intact = sorted(str(p) for p in (out / "checkpoints").glob("*.ckpt"))
-        kept = f"checkpoints written before, intact: {intact}" if intact else "no checkpoint yet"
-        where = f" writing {err.filename}" if err.filename else ""
-        raise DiskFullError(
-            err.errno,
-            f"disk full (no space left on device){where} while the run wrote its outputs under "
-            f"{out} ({free}); the run stopped. The {kept}. Free some space and resume with "
-            f"ckpt_path={out / 'checkpoints' / 'last.ckpt'}",
-        ) from err
+    return output_dir, resolved
 
 
 def _checkpoint_paths(trainer: pl.Trainer) -> tuple[str | None, str | None]:
@@ -355,7 +166,7 @@ def _make_trainer(cfg: DictConfig, callbacks: list, loggers: list) -> pl.Trainer
 def train(cfg: DictConfig, extra_callbacks: Sequence[pl.Callback] = ()) -> dict[str, Any]:
     """Fit (optionally resuming from ``cfg.ckpt_path``) and test; return the figures and paths."""
     _continue_in_run_dir(cfg)
-    output_dir = _prepare_run(cfg, TrainConfig)
+    output_dir, resolved = _prepare_run(cfg, TrainConfig)
     start = time.perf_counter()
     resume_id = None
     if cfg.ckpt_path:
@@ -366,11 +177,11 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[pl.Callback] = ()) -> dict[
         rank_zero_info(f"Resuming from {cfg.ckpt_path} (W&B run id {resume_id})")
 
     dm = build_datamodule(cfg.data)
-    module = DTTDLitModule(**_module_kwargs(cfg))
+    module = DTTDLitModule(**_module_kwargs(resolved))
     module.output_dir = output_dir
     module.checkpoint_source = str(cfg.ckpt_path) if cfg.ckpt_path else None
     callbacks = [*_instantiate_group(cfg.get("callbacks")), *extra_callbacks]
-    loggers = _build_loggers(cfg, resume_id)
+    loggers = build_loggers(cfg, resume_id, resolved)
     trainer = _make_trainer(cfg, callbacks, loggers)
 
     if cfg.train:
@@ -394,7 +205,7 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[pl.Callback] = ()) -> dict[
             "nonfinite_skipped": skipped,
         }
         trainer.test(module, datamodule=dm, ckpt_path=tested_ckpt, weights_only=True)
-    _finish(loggers)
+    finish_loggers(loggers)
     summary = {
         "output_dir": str(output_dir),
         "last_ckpt": last_ckpt,
@@ -408,7 +219,7 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[pl.Callback] = ()) -> dict[
     wandb_dir = [str(lg.save_dir) + "/wandb" for lg in loggers if isinstance(lg, WandbLogger)]
     print_summary(
         output_dir=output_dir,
-        checkpoints={"last ckpt": summary["last_ckpt"], "best ckpt": summary["best_ckpt"]},
+        checkpoints={"last ckpt": last_ckpt, "best ckpt": best_ckpt},
         test_summary=module.test_summary,
         extra_paths=[("W&B (offline)", d) for d in wandb_dir],
     )
@@ -461,7 +272,8 @@ def load_run_config(ckpt_path: str | Path) -> DictConfig | None:
     """
     run_dir = Path(ckpt_path).resolve().parent.parent
     path = run_dir / ".hydra" / "config.yaml"
-    return OmegaConf.load(path) if path.is_file() else None
+    # the saved config is a mapping, so it loads as a DictConfig
+    return cast(DictConfig, OmegaConf.load(path)) if path.is_file() else None
 
 
 def _user_overrides() -> list[str]:
@@ -482,8 +294,8 @@ def merge_eval_config(cfg: DictConfig, run_cfg: DictConfig, overrides: Sequence[
     """
     model_overrides = [o for o in overrides if _override_key(o).split(".")[0] in _MODEL_OVERRIDES]
     if model_overrides:
-        asked = OmegaConf.to_container(cfg.model, resolve=True)
-        trained = OmegaConf.to_container(run_cfg.model, resolve=True)
+        asked = cast(dict[str, Any], OmegaConf.to_container(cfg.model, resolve=True))
+        trained = cast(dict[str, Any], OmegaConf.to_container(run_cfg.model, resolve=True))
         if asked != trained:
             diff = sorted(k for k in set(asked) | set(trained) if asked.get(k) != trained.get(k))
             raise ConfigError(
@@ -538,13 +350,13 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     else:
         cfg = merge_eval_config(cfg, run_cfg, _user_overrides())
         trained_net = {k: v for k, v in hparams["net"].items()}
-        composed = OmegaConf.to_container(cfg.model, resolve=True)
+        composed = cast(dict[str, Any], OmegaConf.to_container(cfg.model, resolve=True))
         if composed != trained_net:
             raise ConfigError(
                 f"{ckpt_path}: the run's saved config ({_variant(composed)}) does not match the "
                 f"checkpoint's hyperparameters ({_variant(trained_net)})"
             )
-    output_dir = _prepare_run(cfg, EvalConfig)
+    output_dir, resolved = _prepare_run(cfg, EvalConfig)
     result: dict[str, Any] = {"output_dir": str(output_dir)}
     if cfg.get("frames_dir"):
         from dttd.lit.predict import predict_frames
@@ -571,10 +383,10 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     module.output_dir = output_dir
     module.run_info = {"tested_checkpoint": str(ckpt_path)}
     dm = build_datamodule(cfg.data)
-    loggers = _build_loggers(cfg, None)
+    loggers = build_loggers(cfg, None, resolved)
     trainer = _make_trainer(cfg, [], loggers)
     trainer.test(module, datamodule=dm, ckpt_path=str(ckpt_path), weights_only=True)
-    _finish(loggers)
+    finish_loggers(loggers)
     result["metrics"] = _scalars(trainer.callback_metrics)
     result["test"] = module.test_summary
     print_summary(
