@@ -55,6 +55,7 @@ VARIANTS: dict[str, list[str]] = {
     "levers+coords": PAPER + LEVERS + ["model.coordinate_head=true", "loss.coord_weight=1"],
     "levers+sym_loss": PAPER + LEVERS + ["loss.symmetry_warmup_epochs=8"],
     "recipe+sym_weight0.3": ["loss.symmetry_weight=0.3"],
+    "recipe+texture_copy": ["model.copy_classifier=texture"],
     "recipe": [],
 }
 

@@ -159,3 +159,58 @@ def test_crop_cnn_feeds_the_copy_classifier():
     out["sym_logits"].sum().backward()
     # The logits depend on the crop through the CNN (its first conv gets a gradient).
     assert net.copy_cnn.body[0].weight.grad.abs().sum() > 0
+
+
+def test_texture_copy_classifier_learns_the_copy_from_where_colours_lie():
+    """A box whose colour is the sign of its object x and y: the copy of a pose that is the
+    ground truth composed with a random half turn is only told by where each colour lands."""
+    from dttd.models.heads import TextureCopyClassifier
+
+    gen = torch.Generator().manual_seed(0)
+    table, _ = _table(BOX)  # (1, 4, 4, 4): identity and the three half turns
+    clf = TextureCopyClassifier(2, num_classes=1, width=32, dim=8)
+    opt = torch.optim.Adam(clf.parameters(), lr=3e-3)
+
+    def batch(B=64, N=48):
+        x = (torch.rand(B, N, 3, generator=gen) - 0.5) * torch.tensor([0.1, 0.06, 0.03])
+        colour = torch.stack([x[..., 0].sign(), x[..., 1].sign()], dim=-1)
+        R_gt = random_rotation(B, generator=gen)
+        t_gt = torch.randn(B, 3, generator=gen) * 0.1 + torch.tensor([0.0, 0.0, 0.8])
+        points = x @ R_gt.transpose(1, 2) + t_gt[:, None]
+        k = torch.randint(0, 4, (B,), generator=gen)
+        S = table[0, k]
+        R_raw = R_gt @ S[:, :3, :3]  # the copy the raw pose predicts
+        t_raw = t_gt + (R_gt @ S[:, :3, 3:]).squeeze(-1)
+        copies = table[0].expand(B, -1, -1, -1)
+        return clf(colour, points, R_raw, t_raw, copies, torch.zeros(B, dtype=torch.long)), k
+
+    for _ in range(150):
+        logits, k = batch()
+        loss = torch.nn.functional.cross_entropy(logits, k)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        logits, k = batch(B=256)
+    assert logits.shape == (256, 4)
+    assert (logits.argmax(-1) == k).float().mean() > 0.9
+
+
+def test_texture_copy_classifier_in_the_network():
+    torch.manual_seed(0)
+    net = DTTDNet(2, num_points=16, modality_layers=1, pointwise_layers=1, symmetry_copies=24,
+                  copy_classifier="texture", **TINY_NET)  # fmt: skip
+    net.set_symmetries(*_table(BOX, CAN))
+    rgb, pts, choose = _inputs()
+    out = net(rgb, pts, choose, torch.tensor([0, 1]))
+    assert out["sym_logits"].shape == (2, 24)
+    out["sym_logits"][:, :4].sum().backward()
+    # The colour branch learns from the copy's cross-entropy; the pose it maps with does not.
+    assert net.rgb.parameters().__next__().grad.abs().sum() > 0
+    assert (
+        net.heads.conv_r.out.weight.grad is None
+        or net.heads.conv_r.out.weight.grad.abs().sum() == 0
+    )
+    with pytest.raises(ValueError, match="copy_classifier"):
+        DTTDNet(2, num_points=16, modality_layers=1, pointwise_layers=1, symmetry_copies=4,
+                copy_classifier="global", **TINY_NET)  # fmt: skip

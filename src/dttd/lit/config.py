@@ -101,6 +101,7 @@ class NetConfig:
     decoder_init_scale: float = 1.0  # decoder LayerNorm gain at init (official 1.0)
     coordinate_head: bool = False  # per-point object coordinates for loss.coord_weight
     symmetry_copies: int = 0  # >0: symmetry head over this many shape-symmetric copies
+    copy_classifier: str = "pooled"  # pooled | texture: how the symmetry head tells the copy
     copy_cnn_width: int = 0  # >0: the symmetry head also sees a small CNN of the crop
 
 
@@ -243,13 +244,14 @@ def _suggest(key: str, options: typing.Iterable[str]) -> str:
 
 def _check_schema(cfg: DictConfig, schema: type) -> None:
     """Merge ``cfg`` into a fresh copy of ``schema``: unknown keys and bad types raise."""
-    plain = OmegaConf.to_container(cfg, resolve=False)
+    plain = typing.cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=False))
     for key in APPENDABLE_TOP_LEVEL_KEYS:
         plain.pop(key, None)
     plain.pop("hydra", None)
     base = OmegaConf.structured(schema)
     try:
-        merged = OmegaConf.merge(base, plain)
+        # merging into a structured (dict) config gives a DictConfig
+        merged = typing.cast(DictConfig, OmegaConf.merge(base, plain))
         # Resolve the typed part so e.g. a bool field fed by an interpolation is checked too.
         for name in ("model", "cdl", "loss", "optim", "nonfinite_loss"):
             node = merged.get(name)
@@ -305,11 +307,12 @@ def _check_target(node: DictConfig, path: str) -> None:
     except Exception:  # unresolvable forward references: fall back to no type checks
         hints = {}
     for key in node:
-        if str(key).startswith("_") and str(key).endswith("_"):
+        name = str(key)
+        if name.startswith("_") and name.endswith("_"):
             continue
-        if key not in params:
+        if not isinstance(key, str) or key not in params:  # parameter names are str
             raise ConfigError(
-                f"{path}.{key}: {target} accepts no argument '{key}'{_suggest(str(key), params)}"
+                f"{path}.{name}: {target} accepts no argument '{name}'{_suggest(name, params)}"
             )
         value = node._get_node(key)
         if value is None or OmegaConf.is_interpolation(node, key):
@@ -330,7 +333,8 @@ def _walk_targets(node: Any, path: str) -> None:
         for key in node:
             child = node._get_node(key)
             if isinstance(child, DictConfig | ListConfig):
-                _walk_targets(child, f"{path}.{key}" if path else str(key))
+                name = str(key)
+                _walk_targets(child, f"{path}.{name}" if path else name)
     elif isinstance(node, ListConfig):
         for i, child in enumerate(node):
             _walk_targets(child, f"{path}[{i}]")
@@ -377,4 +381,4 @@ def resolved_container(cfg: DictConfig) -> dict:
     cfg = cfg.copy()
     with open_dict(cfg):
         cfg.pop("hydra", None)
-    return OmegaConf.to_container(cfg, resolve=True)
+    return typing.cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))

@@ -16,7 +16,7 @@ from torch import nn
 from dttd.geometry import matrix_to_quaternion, quaternion_to_matrix
 from dttd.models.fusion import ModalityFusion, PointwiseFusion
 from dttd.models.gff import GlobalFilter
-from dttd.models.heads import ClassHead, CropCNN, PoseHeads
+from dttd.models.heads import ClassHead, CropCNN, PoseHeads, TextureCopyClassifier
 from dttd.models.point_encoder import PointAutoEncoder
 from dttd.models.rgb_encoder import RGBEncoder
 
@@ -49,6 +49,10 @@ CPU_PRESET = dict(
     pointwise_heads=4,
     head_widths=(64, 32, 32),
 )
+
+
+#: How a symmetry head tells the copy (``DTTDNet(copy_classifier=...)``).
+COPY_CLASSIFIERS = ("pooled", "texture")
 
 
 def select_pose(out: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -109,13 +113,21 @@ class DTTDNet(nn.Module):
         ``rot_raw``/``trans_raw`` and ``sym_logits (B, K)`` are what the loss sees. The copies
         are the ``symmetry_table`` buffer ``(num_classes, K, 4, 4)``, set from the data's shape
         symmetries by :meth:`set_symmetries` and saved with the weights.
-    copy_cnn_width: with a symmetry head, > 0 adds a small plain CNN on the colour crop
+    copy_classifier: with a symmetry head, how the copy is told: ``"pooled"`` (a per-class MLP
+        on the PSP features pooled per crop quadrant and the pooled point features) or
+        ``"texture"`` (:class:`~dttd.models.heads.TextureCopyClassifier`: each point's colour
+        and colour feature against a learnt appearance field of the object, evaluated where the
+        point lands under each copy of the most confident raw pose).
+    copy_cnn_width: with a pooled copy classifier, > 0 adds a small plain CNN on the colour crop
         (:class:`~dttd.models.heads.CropCNN`, widths ``w..4w``) to the copy classifier's input;
         0 (default): the classifier sees only the pose network's own features.
     decoder_init_scale: initial gain of the decoder's final LayerNorm (1.0 as official: the
         reconstruction starts with a spread of about 1 m against centimetre-sized objects, and
         the Chamfer term dominates the first part of training; e.g. 0.03 starts it object-sized).
     """
+
+    symmetry_table: torch.Tensor  # buffers of a network with a symmetry head
+    symmetry_valid: torch.Tensor
 
     def __init__(
         self,
@@ -154,6 +166,7 @@ class DTTDNet(nn.Module):
         decoder_init_scale: float = 1.0,
         coordinate_head: bool = False,
         symmetry_copies: int = 0,
+        copy_classifier: str = "pooled",
         copy_cnn_width: int = 0,
     ):
         super().__init__()
@@ -215,16 +228,27 @@ class DTTDNet(nn.Module):
             ClassHead(head_in, num_classes, 3, head_widths) if coordinate_head else None
         )
         self.symmetry_copies = int(symmetry_copies)
-        self.symmetry_head, self.copy_cnn = None, None
+        self.symmetry_head: nn.Module | None = None
+        self.copy_cnn: CropCNN | None = None
         if self.symmetry_copies > 0:
             if rotation_repr != "6d":
                 raise ValueError("symmetry_copies needs rotation_repr='6d' (matrix outputs)")
-            self.copy_cnn = CropCNN(copy_cnn_width) if copy_cnn_width > 0 else None
-            extra = self.copy_cnn.out_dim if self.copy_cnn is not None else 0
-            self.symmetry_head = ClassHead(
-                4 * psp_channels + 2 * head_in + extra, num_classes, self.symmetry_copies,
-                head_widths,
-            )  # fmt: skip
+            if copy_classifier not in COPY_CLASSIFIERS:
+                raise ValueError(
+                    f"copy_classifier must be one of {COPY_CLASSIFIERS}, got {copy_classifier!r}"
+                )
+            if copy_classifier == "texture":
+                if copy_cnn_width > 0:
+                    raise ValueError("copy_cnn_width applies to copy_classifier='pooled' only")
+                self.symmetry_head = TextureCopyClassifier(3 + d_rgb, num_classes)
+            else:
+                self.copy_cnn = CropCNN(copy_cnn_width) if copy_cnn_width > 0 else None
+                extra = self.copy_cnn.out_dim if self.copy_cnn is not None else 0
+                self.symmetry_head = ClassHead(
+                    4 * psp_channels + 2 * head_in + extra, num_classes, self.symmetry_copies,
+                    head_widths,
+                )  # fmt: skip
+            self.copy_classifier = copy_classifier
             eye = torch.eye(4).expand(num_classes, self.symmetry_copies, 4, 4).clone()
             self.register_buffer("symmetry_table", eye)
             valid = torch.zeros(num_classes, self.symmetry_copies, dtype=torch.bool)
@@ -260,7 +284,7 @@ class DTTDNet(nn.Module):
             )
         if self._channels_last:
             rgb = rgb.contiguous(memory_format=torch.channels_last)  # oneDNN's fast conv layout
-        if self.symmetry_head is not None:
+        if self.symmetry_head is not None and self.copy_classifier == "pooled":
             rgb_feat, rgb_global = self.rgb(rgb, choose, with_global=True)
         else:
             rgb_feat = self.rgb(rgb, choose)
@@ -289,7 +313,16 @@ class DTTDNet(nn.Module):
         out.update(trans=points + offset, conf=conf)
         if self.coordinate_head is not None:
             out["coords"] = self.coordinate_head(features, obj_id).float()
-        if self.symmetry_head is not None:
+        if self.symmetry_head is not None and self.copy_classifier == "texture":
+            pixel = torch.gather(rgb.flatten(2), 2, choose[:, None].expand(-1, 3, -1))
+            colours = torch.cat([pixel.transpose(1, 2).to(rgb_feat.dtype), rgb_feat], dim=-1)
+            R_raw, t_raw, _ = select_pose(out)
+            logits = self.symmetry_head(
+                colours.float(), points, R_raw.detach(), t_raw.detach(),
+                self.symmetry_table[obj_id], obj_id,
+            ).float()  # fmt: skip
+            out.update(self._classify_copy(logits, out, obj_id))
+        elif self.symmetry_head is not None:
             parts = [rgb_global.to(features.dtype), features.mean(1), features.amax(1)]
             if self.copy_cnn is not None:
                 parts.append(self.copy_cnn(rgb).to(features.dtype))

@@ -9,13 +9,14 @@ the whole batch). The layout of the last layer (class-major, ``class * k + j``) 
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["ROTATION_REPRS", "ClassHead", "PoseHeads", "rotation_from_6d"]
+__all__ = ["ROTATION_REPRS", "ClassHead", "PoseHeads", "TextureCopyClassifier", "rotation_from_6d"]
 
 
 class ClassHead(nn.Module):
@@ -63,6 +64,72 @@ class CropCNN(nn.Module):
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
         return F.adaptive_avg_pool2d(self.body(rgb), 2).flatten(1)
+
+
+class TextureCopyClassifier(nn.Module):
+    """Which shape-symmetric copy a pose is, from where each point's colour lies on the object.
+
+    The raw pose ``(R, t)`` of a symmetry head is the ground truth composed with an unknown copy
+    ``S_k``; mapped back with it, an observed point lands at ``p = R^T (x - t)``, and its true
+    object coordinates are ``S_k p``. Copy ``k`` scores how well each point's appearance
+    embedding ``phi(colour)`` agrees with a learnt per-class appearance field ``psi_c`` evaluated
+    there::
+
+        logit_k = scale * mean_i < phi(colour_i), psi_c(S_k p_i) >
+
+    One field serves every copy (a can's 72 copies share one label), so what is learnt about
+    the print from one copy holds for all, and the decision uses the print where it is seen,
+    which globally pooled features lose.
+
+    ``colours (B, N, C)``, ``points (B, N, 3)`` camera frame (m), ``R (B, 3, 3)`` / ``t (B, 3)``
+    the raw pose (detach it: the classifier must not move the pose), ``copies (B, K, 4, 4)``
+    each instance's copies, ``obj_id (B,)`` -> logits ``(B, K)``. ``length`` (m) scales object
+    coordinates before the Fourier features (``frequencies`` octaves). Only the first ``points``
+    points vote (the field is evaluated at ``B K points`` places; the observed points are a
+    random sample, so the first ones are a random subset).
+    """
+
+    octaves: torch.Tensor
+
+    def __init__(
+        self,
+        colour_dim: int,
+        num_classes: int,
+        width: int = 32,
+        dim: int = 16,
+        frequencies: int = 4,
+        length: float = 0.1,
+        points: int = 32,
+    ):
+        super().__init__()
+        self.points = int(points)
+        self.phi = nn.Sequential(
+            nn.Linear(colour_dim, width), nn.ReLU(), nn.Linear(width, width), nn.ReLU(),
+            nn.Linear(width, dim),
+        )  # fmt: skip
+        self.register_buffer(
+            "octaves", math.pi * 2.0 ** torch.arange(frequencies, dtype=torch.float32) / length,
+            persistent=False,
+        )  # fmt: skip
+        self.length = float(length)
+        self.psi = ClassHead(3 + 6 * frequencies, num_classes, dim, (width, width))
+        self.scale = nn.Parameter(torch.tensor(1.0 / math.sqrt(dim)))
+
+    def fourier(self, x: torch.Tensor) -> torch.Tensor:
+        """``(..., 3)`` metres -> ``(..., 3 + 6 F)``."""
+        ang = (x[..., None] * self.octaves).flatten(-2)  # (..., 3F)
+        return torch.cat([x / self.length, ang.sin(), ang.cos()], dim=-1)
+
+    def forward(self, colours, points, R, t, copies, obj_id) -> torch.Tensor:
+        colours, points = colours[:, : self.points], points[:, : self.points]
+        B, N, _ = points.shape
+        K = copies.shape[1]
+        local = (points - t[:, None]) @ R  # (B, N, 3): R^T (x - t) per point
+        S_R, S_t = copies[..., :3, :3], copies[..., :3, 3]  # (B, K, 3, 3), (B, K, 3)
+        at = torch.einsum("bkij,bnj->bkni", S_R, local) + S_t[:, :, None]  # (B, K, N, 3)
+        field = self.psi(self.fourier(at).reshape(B, K * N, -1), obj_id).view(B, K, N, -1)
+        look = self.phi(colours)  # (B, N, dim)
+        return self.scale * torch.einsum("bnd,bknd->bk", look, field) / N
 
 
 def rotation_from_6d(x: torch.Tensor) -> torch.Tensor:
