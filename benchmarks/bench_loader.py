@@ -35,12 +35,12 @@ PAPER = {"num_points": 1000, "crop_size": 160, "num_model_points": 500, "batch":
 def synthetic_tree(num_frames: int) -> Path:
     """A generated synthetic tree of ``num_frames`` training frames (cached in the temp dir)."""
     from dttd.data.datamodule import synthetic_complete
-    from dttd.data.synthetic import SyntheticConfig, config_hash, generate_dataset
+    from dttd.data.sources import synthetic_dataset_dir
+    from dttd.data.synthetic import SyntheticConfig, generate_dataset
 
-    cfg = SyntheticConfig.from_dict(
-        {"num_train_frames": num_frames, "num_val_frames": 1, "num_test_frames": 1}
-    )
-    root = Path(tempfile.gettempdir()) / "dttd-bench" / f"synthetic-{config_hash(cfg)}"
+    fields = {"num_train_frames": num_frames, "num_val_frames": 1, "num_test_frames": 1}
+    cfg = SyntheticConfig.from_dict(fields)
+    root = synthetic_dataset_dir(Path(tempfile.gettempdir()) / "dttd-bench", fields)
     if not synthetic_complete(root):
         generate_dataset(root, cfg, workers=2, progress=False)
     return root

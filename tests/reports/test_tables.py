@@ -212,3 +212,12 @@ def test_baseline_row_per_swept_value_from_the_jobs_test_splits(tmp_path):
     variants = build_per_object_table(table).variants
     assert len(variants) == 3 and not any(r.is_baseline for r in variants)  # incl. the failed one
     assert len(table.rows) == 5
+
+
+def test_paper_objects_are_the_generators_objects():
+    """The per-object table's row order comes from the paper's object list; the generator draws
+    the same 18 objects (names and release ids), so synthetic runs fill the paper's rows."""
+    from dttd.data.synthetic.objects import OBJECTS
+    from dttd.reports.published import DTTD_MOBILE_OBJECTS
+
+    assert {spec.id: spec.name for spec in OBJECTS.values()} == DTTD_MOBILE_OBJECTS

@@ -18,6 +18,7 @@ from collections.abc import Mapping
 from dttd.metrics.spec import PAPER_KEYS, metric
 
 __all__ = [
+    "DTTD_MOBILE_OBJECTS",
     "METRICS",
     "PUBLISHED",
     "PUBLISHED_DEPTH_ADD",
@@ -68,6 +69,18 @@ PUBLISHED_MAIN_COMPARISON: dict[str, tuple[float, float]] = {
     "BundleSDF": (46.86, 55.74),
     "DTTDNet": (73.99, 88.10),
 }
+
+#: The 18 DTTD-Mobile objects of the paper's per-object table (Table 2), by their id in the
+#: release's ``objectids.csv`` (ids 16 and 20 are unused). The generator's objects carry the
+#: same names and ids (``tests/reports/test_tables.py`` checks it).
+DTTD_MOBILE_OBJECTS: dict[int, str] = {
+    1: "mac_cheese_modified", 2: "tomato_can_modified", 3: "tuna_can_modified",
+    4: "cereal_box_modified", 5: "clam_can_modified", 6: "spam_modified",
+    7: "cheezit_box_modified", 8: "mustard_modified", 9: "pop_tarts_modified",
+    10: "black_expo_marker", 11: "blue_expo_marker", 12: "pink_expo_marker",
+    13: "itoen_green_tea", 14: "apple", 15: "pear", 17: "pocky_pink_modified",
+    18: "pocky_red_modified", 19: "pocky_white_modified",
+}  # fmt: skip
 
 #: Mean depth-ADD (metres) of the real datasets, for reference lines in the robustness plots.
 PUBLISHED_DEPTH_ADD: dict[str, float] = {"YCB-Video": 0.009, "DTTD-Mobile": 0.239}

@@ -334,12 +334,12 @@ def _synthetic_dataset_name(cfg: Any) -> str | None:
     """``synthetic-<hash>`` of a composed config's generated dataset (None for real data)."""
     from omegaconf import OmegaConf
 
-    if cfg.data.get("source") != "synthetic" or cfg.data.get("root"):
-        return None
-    from dttd.data.synthetic import SyntheticConfig, config_hash
+    from dttd.data.sources import get_source, synthetic_dataset_dir
 
+    if not get_source(cfg.data.get("source")).generated or cfg.data.get("root"):
+        return None
     synthetic = cast(dict[str, Any], OmegaConf.to_container(cfg.data.synthetic, resolve=True))
-    return f"synthetic-{config_hash(SyntheticConfig.from_dict(synthetic))}"
+    return synthetic_dataset_dir("", synthetic).name
 
 
 def _config_problem(overrides: Sequence[str]) -> str:

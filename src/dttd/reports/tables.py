@@ -24,6 +24,7 @@ import yaml
 
 from dttd.metrics.spec import SWEEP_EXTRA_KEYS, metric
 from dttd.reports.published import (
+    DTTD_MOBILE_OBJECTS,
     METRICS,
     PUBLISHED_MAIN_COMPARISON,
     PUBLISHED_SOURCE,
@@ -470,9 +471,7 @@ def _object_order(names: Sequence[str]) -> list[str]:
     """The rows of a per-object table: all 18 DTTD-Mobile objects in id order when the results
     name any of them (an object without test instances keeps its row, as in the paper's
     Table 2), then any other names alphabetically."""
-    from dttd.data.synthetic.objects import OBJECTS
-
-    rank = {spec.name: spec.id for spec in OBJECTS.values()}
+    rank = {name: obj_id for obj_id, name in DTTD_MOBILE_OBJECTS.items()}
     pool = set(names) | set(rank) if any(n in rank for n in names) else names
     return sorted(pool, key=lambda n: (rank.get(n, math.inf), n))
 
