@@ -30,7 +30,8 @@ train: $(STAMP) ## Main job: generate synthetic data if missing, train the defau
 	$(PY) src/train.py $(ARGS)
 
 .PHONY: test
-test: $(STAMP) ## Run the default test suite (slow tests excluded)
+test: $(STAMP) ## The house rules (ruff, format, mypy), then the default test suite (slow tests excluded)
+	$(MAKE) --no-print-directory lint typecheck
 	$(PY) -m pytest $(ARGS)
 
 .PHONY: test-slow
@@ -41,6 +42,10 @@ test-slow: $(STAMP) ## Run only the slow tests
 lint: $(STAMP) ## ruff check and format check
 	$(PY) -m ruff check src tests benchmarks notebooks tools
 	$(PY) -m ruff format --check src tests benchmarks notebooks tools
+
+.PHONY: typecheck
+typecheck: $(STAMP) ## mypy over src/ (basic mode, [tool.mypy] in pyproject.toml): zero errors
+	$(PY) -m mypy
 
 .PHONY: format
 format: $(STAMP) ## Apply ruff fixes and formatting

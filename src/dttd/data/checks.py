@@ -296,7 +296,7 @@ def file_looks_complete(path: Path) -> None:
         raise DatasetError(f"{path}: truncated image (no end-of-image marker)")
 
 
-def resolve_split(root: Path, split_file: str | Path) -> tuple[Path, list[str]]:
+def resolve_split(root: Path, split_file: str | os.PathLike[str]) -> tuple[Path, list[str]]:
     """Absolute split path (``split_file`` absolute or relative to ``root``) and its frame ids.
 
     Blank lines and surrounding whitespace are ignored; an empty list is an error.
@@ -322,7 +322,11 @@ def resolve_split(root: Path, split_file: str | Path) -> tuple[Path, list[str]]:
 
 
 def find_objects_file(
-    root: Path, split_path: Path, name: str, default_rel: str, given: str | Path | None
+    root: Path,
+    split_path: Path,
+    name: str,
+    default_rel: str,
+    given: str | os.PathLike[str] | None,
 ) -> Path:
     """The objects list: ``given`` (absolute or relative to ``root``), else next to the split
     file, else ``root/default_rel``."""

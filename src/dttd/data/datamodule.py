@@ -178,9 +178,9 @@ class DTTDDataModule(L.LightningDataModule):
             progress=bool(progress),
             symmetric_classes=None if symmetric_classes is None else tuple(symmetric_classes),
         )
-        self.train_dataset: Dataset | None = None
-        self.val_dataset: Dataset | None = None
-        self.test_dataset: Dataset | None = None
+        self.train_dataset: InstanceDataset | None = None
+        self.val_dataset: Dataset | None = None  # an InstanceDataset or a Subset of one
+        self.test_dataset: InstanceDataset | None = None
         self._reference: InstanceDataset | None = None
 
     # -- synthetic generation -------------------------------------------------------------------
@@ -222,6 +222,13 @@ class DTTDDataModule(L.LightningDataModule):
         assert self.root is not None  # checked in __init__
         return self.root
 
+    def _split_file(self, name: str) -> str:
+        """The ``train`` or ``test`` split file (every source has both; only ``val`` may be
+        ``None``)."""
+        split = self.splits[name]
+        assert split is not None, f"source {self.source!r} has no {name} split"
+        return split
+
     def _make(self, split: str, *, augment: bool, mask_source: str = "gt") -> InstanceDataset:
         extra = {"mask_source": mask_source} if "mask_source" in self.spec.options else {}
         options = DatasetOptions.of(self.dataset_options, augment=augment)
@@ -236,35 +243,38 @@ class DTTDDataModule(L.LightningDataModule):
         want_test = stage in (None, "test", "predict")
         self._check_splits(want_train, want_val, want_test)
         if want_train and self.train_dataset is None:
-            self.train_dataset = self._make(self.splits["train"], augment=self.augment)
+            self.train_dataset = self._make(self._split_file("train"), augment=self.augment)
             self._reference = self._reference or self.train_dataset
         if want_val and self.val_dataset is None:
-            if self.splits["val"] is not None:
-                self.val_dataset = self._make(self.splits["val"], augment=False)
+            val_split = self.splits["val"]
+            if val_split is not None:
+                self.val_dataset = self._make(val_split, augment=False)
             else:
-                reuse = self.test_dataset is not None and self.mask_source == "gt"
-                full = (
-                    self.test_dataset if reuse else self._make(self.splits["test"], augment=False)
-                )
+                if self.test_dataset is not None and self.mask_source == "gt":
+                    full = self.test_dataset  # reused
+                else:
+                    full = self._make(self._split_file("test"), augment=False)
                 self.val_dataset = frame_subset(full, self.val_size, self.val_seed)
                 self._reference = self._reference or full
         if want_test and self.test_dataset is None:
             self.test_dataset = self._make(
-                self.splits["test"], augment=False, mask_source=self.mask_source
+                self._split_file("test"), augment=False, mask_source=self.mask_source
             )
         self._reference = self._reference or self.test_dataset or _base(self.val_dataset)
 
     def _check_splits(self, train: bool, val: bool, test: bool) -> None:
         """Every split file the stage needs must exist before any dataset is indexed."""
         root = self._dataset_root()
-        needed = []
+        needed: list[tuple[str, str]] = []
         if train and self.train_dataset is None:
-            needed.append(("train", self.splits["train"]))
+            needed.append(("train", self._split_file("train")))
         if val and self.val_dataset is None:
-            use_val = self.splits["val"] is not None
-            needed.append(("val", self.splits["val"]) if use_val else ("test", self.splits["test"]))
+            val_split = self.splits["val"]
+            needed.append(
+                ("val", val_split) if val_split is not None else ("test", self._split_file("test"))
+            )
         if test and self.test_dataset is None:
-            needed.append(("test", self.splits["test"]))
+            needed.append(("test", self._split_file("test")))
         for name, split in needed:
             path = Path(split) if Path(split).is_absolute() else root / split
             if not path.is_file():
@@ -340,6 +350,7 @@ class DTTDDataModule(L.LightningDataModule):
 def _base(dataset: Dataset | None) -> InstanceDataset | None:
     while isinstance(dataset, Subset):
         dataset = dataset.dataset
+    assert dataset is None or isinstance(dataset, InstanceDataset)  # what setup() builds
     return dataset
 
 

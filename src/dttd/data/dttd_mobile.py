@@ -395,7 +395,9 @@ class DTTDMobileDataset(InstanceDataset):
             clean_m = clean_m.astype(np.float32) / MM
         poses = meta["object_poses"]
         listed = {int(i) for i in meta["objects"]}
-        records, skipped, ratios = [], {}, []
+        records: list[InstanceRecord] = []
+        skipped: dict[str, int] = {}
+        ratios: list[tuple[float, float] | None] = []
         H, W = label.shape
         for obj in label_ids(label):
             if obj - 1 not in self.class_names:
@@ -455,6 +457,7 @@ class DTTDMobileDataset(InstanceDataset):
                 f"{paths['color']}: colour {rgb.shape[:2]}, depth {depth.shape} and label "
                 f"{label.shape} sizes differ"
             )
+        assert rec.extra is not None  # _index_frame gives every record its extra
         r0, r1, c0, c1 = rec.box
         return CropData(
             rgb=np.ascontiguousarray(rgb[r0:r1, c0:c1]),

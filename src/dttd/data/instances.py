@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 import torch
@@ -140,6 +141,18 @@ class InstanceRecord:
     valid: bool = True
     mask_source: str = ""
     extra: dict | None = None
+
+
+class _SampleFields(TypedDict):
+    """The keyword arguments :func:`build_sample` and :func:`placeholder_sample` share."""
+
+    R: np.ndarray
+    t: np.ndarray
+    obj_id: int
+    model_points: np.ndarray
+    frame: str
+    num_points: int
+    crop_size: int
 
 
 class InstanceDataset(torch.utils.data.Dataset, abc.ABC):
@@ -377,7 +390,7 @@ class InstanceDataset(torch.utils.data.Dataset, abc.ABC):
         if not 0 <= index < len(self.records):
             raise IndexError(f"index {index} out of range for {len(self.records)} instances")
         rec = self.records[index]
-        common = {
+        common: _SampleFields = {
             "R": np.asarray(rec.R),
             "t": np.asarray(rec.t),
             "obj_id": rec.obj_id,

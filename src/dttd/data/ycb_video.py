@@ -309,6 +309,7 @@ class YCBVideoDataset(InstanceDataset):
             raise DatasetError(f"{paths['meta']}: no pose for labelled object(s) {unknown}")
         seg = None
         if self.mask_source == "posecnn":
+            assert self.posecnn_dir is not None  # set by __init__ for mask_source="posecnn"
             seg_path = self.posecnn_dir / f"{position:06d}.mat"
             seg = _loadmat(seg_path, "PoseCNN result")
             if "labels" not in seg or "rois" not in seg:
@@ -325,7 +326,9 @@ class YCBVideoDataset(InstanceDataset):
             if rois.size and not np.all(np.isfinite(rois[:, 1])):
                 raise DatasetError(f"{seg_path}: 'rois' has non-finite class ids")
             detected = {int(c) for c in rois[:, 1]} if rois.size else set()
-        records, skipped, ratios = [], {}, []
+        records: list[InstanceRecord] = []
+        skipped: dict[str, int] = {}
+        ratios: list[tuple[float, float] | None] = []
         H, W = label.shape
         for k, c in enumerate(int(c) for c in cls):
             if c - 1 not in self.class_names:
@@ -385,6 +388,7 @@ class YCBVideoDataset(InstanceDataset):
                 f"{paths['color']}: colour {rgb.shape[:2]}, depth {depth.shape} and mask "
                 f"{mask_full.shape} sizes differ"
             )
+        assert rec.extra is not None  # _index_frame gives every record its extra
         factor = rec.extra["factor_depth"]
         r0, r1, c0, c1 = rec.box
         return CropData(
