@@ -17,6 +17,7 @@ the meta ``objects``.
 from __future__ import annotations
 
 import abc
+import dataclasses
 import hashlib
 import json
 import logging
@@ -111,8 +112,6 @@ class DatasetOptions:
     def of(cls, options: DatasetOptions | None = None, **overrides) -> DatasetOptions:
         """``options`` (default: the defaults) with ``overrides`` replaced; an unknown name
         raises a ``TypeError`` that lists the known ones."""
-        import dataclasses
-
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(overrides) - known)
         if unknown:
@@ -179,20 +178,27 @@ class InstanceDataset(torch.utils.data.Dataset, abc.ABC):
     #: for it).
     object_info_source: tuple[Path, list[int]]
 
+    # The options as attributes (``self.num_points``, ...), set from DatasetOptions' fields.
+    num_points: int
+    crop_size: int
+    num_model_points: int
+    augment: bool
+    min_valid_pixels: int
+    seed: int
+    cache_crops: str
+    index_cache: bool
+    index_workers: int
+    progress: bool
+    translation_noise: float
+    color_jitter: tuple[float, ...]
+
     def _set_options(self, options: DatasetOptions) -> None:
+        """Every option becomes an attribute, except ``symmetric_classes``: that attribute is
+        the resolved class list, which each format derives from the override."""
         self.options = options
-        self.num_points = options.num_points
-        self.crop_size = options.crop_size
-        self.num_model_points = options.num_model_points
-        self.augment = options.augment
-        self.min_valid_pixels = options.min_valid_pixels
-        self.seed = options.seed
-        self.cache_crops = options.cache_crops
-        self.index_cache = options.index_cache
-        self.index_workers = options.index_workers
-        self.progress = options.progress
-        self.translation_noise = options.translation_noise
-        self.color_jitter = options.color_jitter
+        for f in dataclasses.fields(options):
+            if f.name != "symmetric_classes":
+                setattr(self, f.name, getattr(options, f.name))
         self._crop_cache: dict[int, CropData] = {}
 
     # -- to implement -----------------------------------------------------------------------

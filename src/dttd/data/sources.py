@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +37,7 @@ class DataSource:
     root_env_var: str | None = None
     required_layout: tuple[tuple[str, ...], ...] = ()
     generated: bool = False
-    options: tuple[str, ...] = field(default=())
+    options: tuple[str, ...] = ()
 
     def dataset_class(self) -> type:
         import importlib

@@ -71,10 +71,16 @@ def _module_kwargs(resolved: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def check_resume_config(path: str | Path, checkpoint: dict[str, Any], cfg: DictConfig) -> None:
-    """Refuse to resume a checkpoint of another network; warn on other changed hyperparameters."""
+def check_resume_config(
+    path: str | Path,
+    checkpoint: dict[str, Any],
+    cfg: DictConfig,
+    resolved: dict[str, Any] | None = None,
+) -> None:
+    """Refuse to resume a checkpoint of another network; warn on other changed hyperparameters.
+    ``resolved``: ``cfg`` already resolved (:func:`resolved_container`), when the caller has it."""
     trained = checkpoint["hyper_parameters"]
-    asked = _module_kwargs(resolved_container(cfg))
+    asked = _module_kwargs(resolved if resolved is not None else resolved_container(cfg))
     net_diff = _diff(trained["net"], asked["net"])
     if net_diff:
         raise CheckpointError(
@@ -171,7 +177,7 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[pl.Callback] = ()) -> dict[
     resume_id = None
     if cfg.ckpt_path:
         checkpoint = read_checkpoint(cfg.ckpt_path)
-        check_resume_config(cfg.ckpt_path, checkpoint, cfg)
+        check_resume_config(cfg.ckpt_path, checkpoint, cfg, resolved)
         resume_id = (checkpoint.get("dttd") or {}).get("wandb_run_id")
         del checkpoint
         rank_zero_info(f"Resuming from {cfg.ckpt_path} (W&B run id {resume_id})")
