@@ -1,0 +1,75 @@
+"""Cost of the texture copy classifier (``model.copy_classifier=texture``) per training step.
+
+The classifier evaluates a per-class appearance field at ``B x K x P`` places (P voting points,
+K = 72 copies at the CPU preset), so its cost grows with P. Rows: forward + backward seconds of
+the classifier alone at the CPU preset's batch (32 instances, 18 classes, colour width 3 + 32)
+for P = 32, 64, 128, against the reference measured in the same run: forward + backward of the
+whole CPU-preset network (m2p1, symmetry head with the shipped pooled classifier) on the same
+batch. ``ratio`` = classifier / network step: the share the classifier adds. Medians over
+repeats; fp32 (bf16 is not what the CPU preset trains in unless the CPU has native bf16, and
+this cost does not decide that).
+
+Run: ``python benchmarks/bench_copy_classifier.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import Row, format_table, time_repeated
+from dttd.models import DTTDNet
+from dttd.models.heads import TextureCopyClassifier
+from dttd.utils.hardware import describe_cpu
+
+B, N, K, CLASSES, D_RGB, CROP = 32, 128, 72, 18, 32, 48
+#: conf/experiment/cpu.yaml's model widths (m2p1).
+CPU_NET = dict(
+    modality_layers=2, pointwise_layers=1, rgb_base_width=8, psp_channels=64,
+    up_channels=(32, 32, 32), d_rgb=D_RGB, point_widths=(16, 32), point_global_width=128,
+    point_code_dim=32, decoder_widths=(64, 128), modality_d_model=32, modality_heads=2,
+    modality_ffn=64, pointwise_d_model=64, pointwise_heads=4, pointwise_ffn=64,
+    head_widths=(64, 32, 32), attention_dropout=0.0, dropout=0.0, rgb_dropout=(0.0, 0.0, 0.0),
+    rotation_repr="6d", center_points=True, symmetry_copies=K,
+)  # fmt: skip
+
+
+def run(quick: bool = False) -> list[Row]:
+    torch.manual_seed(0)
+    repeats = 3 if quick else 7
+    obj = torch.randint(0, CLASSES, (B,))
+    rgb = torch.randn(B, 3, CROP, CROP)
+    points = torch.randn(B, N, 3) * 0.03 + torch.tensor([0.0, 0.0, 0.8])
+    choose = torch.randint(0, CROP * CROP, (B, N))
+    net = DTTDNet(CLASSES, num_points=N, **CPU_NET)
+
+    def network_step():
+        out = net(rgb, points, choose, obj)
+        (out["rot"].sum() + out["trans"].sum() + out["sym_logits"].sum()).backward()
+
+    ref, ref_iqr, _ = time_repeated(network_step, repeats)
+    note = f"B={B}, K={K}, {describe_cpu()}, fp32, {torch.get_num_threads()} threads"
+    rows = [Row("copy_classifier", "CPU-preset network step (reference)", ref, ref_iqr,
+                repeats=repeats, ratio=1.0, note=note)]  # fmt: skip
+    colours = torch.randn(B, N, 3 + D_RGB, requires_grad=True)
+    R = torch.eye(3).expand(B, 3, 3)
+    t = points.mean(1)
+    copies = torch.eye(4).expand(B, K, 4, 4)
+    for voting in (32, 64, 128):
+        clf = TextureCopyClassifier(3 + D_RGB, CLASSES, points=voting)
+
+        def step(clf=clf):
+            clf(colours, points, R, t, copies, obj).sum().backward()
+
+        med, iqr, _ = time_repeated(step, repeats)
+        rows.append(Row("copy_classifier", f"texture classifier, {voting} voting points", med,
+                        iqr, repeats=repeats, ratio=med / ref,
+                        note="ratio = share of a network step"))  # fmt: skip
+    return rows
+
+
+if __name__ == "__main__":
+    print(format_table(run(quick="--quick" in sys.argv)))
