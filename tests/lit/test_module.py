@@ -114,6 +114,7 @@ class _Interrupt(pl.Callback):
             raise RuntimeError("simulated interruption")
 
 
+@pytest.mark.slow
 def test_seeded_runs_reproduce_and_resume_matches_uninterrupted(
     tiny_cfg, tmp_path, bitwise_deterministic
 ):
@@ -148,6 +149,7 @@ def test_seeded_runs_reproduce_and_resume_matches_uninterrupted(
         assert resumed["metrics"][key] == full["metrics"][key], key
 
 
+@pytest.mark.slow
 def test_resume_tests_the_same_best_checkpoint_as_an_uninterrupted_run(
     tiny_cfg, tmp_path, bitwise_deterministic
 ):

@@ -112,6 +112,7 @@ def two_threads():
 
 
 # About a minute on 2 free cores; the limit is for a loaded machine, not the expected time.
+@pytest.mark.slow
 @pytest.mark.timeout(1500)
 def test_rotation_is_learnt_from_the_input(poses, two_threads):
     train, held = poses

@@ -166,6 +166,7 @@ def _fake_training_run(run_dir: Path, cfg, net_cfg=None) -> Path:
     return ckpt
 
 
+@pytest.mark.slow
 def test_eval_checkpoint_of_another_variant_cli(fault_case, tmp_path):
     trained = _compose(["model=m2p1"], tmp_path / "t")
     ckpt = _fake_training_run(tmp_path / "train_run", trained)

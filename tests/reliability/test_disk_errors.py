@@ -107,6 +107,7 @@ def test_too_little_free_space_refused_before_work(fault_case, tmp_path, monkeyp
     lit_disk.check_output_dir(out)
 
 
+@pytest.mark.slow
 def test_disk_fills_up_while_saving_a_checkpoint(fault_case, tmp_path, data_dir, monkeypatch):
     out = tmp_path / "run"
     real_save = torch.save

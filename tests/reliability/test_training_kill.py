@@ -60,6 +60,7 @@ def _assert_same_as_reference(fault_case, case, run_dir, reference, proc):
     )
 
 
+@pytest.mark.slow
 def test_sigkill_mid_epoch_and_mid_checkpoint_write_then_resume(fault_case, tmp_path, reference):
     data = reference[0]
     run_dir = tmp_path / "run"

@@ -22,6 +22,7 @@ class _RunIds(pl.Callback):
         self.ids += [lg.version for lg in trainer.loggers if isinstance(lg, WandbLogger)]
 
 
+@pytest.mark.slow
 def test_resume_continues_the_wandb_run(fault_case, tmp_path_factory, tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "offline")
     data = tiny_data(tmp_path_factory)

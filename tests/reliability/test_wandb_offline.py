@@ -68,6 +68,7 @@ def _env(tmp_path: Path, **extra: str) -> dict[str, str]:
     return env
 
 
+@pytest.mark.slow
 def test_loggers_start_offline_or_fall_back_quickly(fault_case, tmp_path):
     fake_key = "local-" + "0" * 40
     cases = [

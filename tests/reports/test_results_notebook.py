@@ -5,11 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import nbformat
+import pytest
 from nbclient import NotebookClient
 
 NOTEBOOK = Path(__file__).resolve().parents[2] / "notebooks" / "results.ipynb"
 
 
+@pytest.mark.slow
 def test_results_notebook_executes(tiny_gff_sweep, tmp_path, monkeypatch):
     root, _, _, _ = tiny_gff_sweep
     nb = nbformat.read(NOTEBOOK, as_version=4)
