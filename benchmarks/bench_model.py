@@ -44,7 +44,8 @@ from torch.utils.flop_counter import FlopCounterMode, sdpa_backward_flop_count, 
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import PeakMemory, Row, format_table, max_rss_mb
-from dttd.geometry import quaternion_to_matrix, random_rotation, transform_points
+from dttd.data.sample import random_batch
+from dttd.geometry import quaternion_to_matrix, transform_points
 from dttd.models import DTTDNet, PoseLoss, add_per_pose
 
 OFFICIAL = {("eval", 160): 0.92, ("eval", 320): 2.0, ("train", 160): 4.6, ("train", 320): 8.0}
@@ -116,22 +117,7 @@ def _gflop(fn: Callable[[], object]) -> tuple[float, object]:
 
 
 def _batch(B: int, S: int, N: int, M: int, num_classes: int, seed: int = 0) -> dict:
-    g = torch.Generator().manual_seed(seed)
-    mp = (torch.rand(B, M, 3, generator=g) - 0.5) * 0.1
-    R = random_rotation(B, generator=g)
-    t = torch.tensor([0.0, 0.0, 0.7]).expand(B, 3).clone()
-    target = transform_points(R, t, mp)
-    return {
-        "rgb": torch.randn(B, 3, S, S, generator=g),
-        "points": target[:, torch.randint(0, M, (N,), generator=g)]
-        + 0.003 * torch.randn(B, N, 3, generator=g),
-        "choose": torch.randint(0, S * S, (B, N), generator=g),
-        "model_points": mp,
-        "target": target,
-        "R": R,
-        "t": t,
-        "obj_id": torch.arange(B) % num_classes,
-    }
+    return random_batch(B=B, S=S, N=N, M=M, num_classes=num_classes, seed=seed)
 
 
 def _autocast(bf16: bool):

@@ -8,6 +8,7 @@ defaults:
   - paths: default
   - hydra: default
   - data: synthetic_tabletop
+  - cdl: none               # not used by evaluation (before model, as in train.yaml)
   - model: m8p4
   - trainer: cpu
   - logger: none

@@ -7,8 +7,8 @@ defaults:
   - paths: default
   - hydra: default
   - data: synthetic_tabletop  # synthetic tabletop scenes | synthetic (broader mix) | dttd_mobile | ycb_video
+  - cdl: cad                # before model: a model without a decoder selects cdl=none
   - model: m8p4
-  - cdl: cad
   - trainer: cpu
   - logger: wandb
   - callbacks: default

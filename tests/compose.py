@@ -19,10 +19,11 @@ def compose_config(
     output_dir: Path | str,
     data_dir: Path | str | None = None,
     name: str = "train",
+    config_dir: Path | str = CONF,
 ) -> DictConfig:
     """Compose ``conf/<name>.yaml`` with ``overrides`` and fill in the run-time paths (Hydra
     fills them when it runs an entry point; a composed config has no run)."""
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
         cfg = compose(name, overrides=list(overrides))
     with open_dict(cfg):
         cfg.paths.output_dir = str(output_dir)

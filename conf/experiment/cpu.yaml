@@ -11,34 +11,7 @@ defaults:
 preset: cpu
 preset_description: reduced widths and points for CPUs, same structure as the paper
 
-model:
-  rgb_base_width: 8
-  psp_channels: 64
-  up_channels: [32, 32, 32]
-  d_rgb: 32
-  point_widths: [16, 32]
-  point_global_width: 128
-  point_code_dim: 32
-  decoder_widths: [64, 128]
-  modality_d_model: 32
-  modality_heads: 2
-  modality_ffn: 64
-  pointwise_d_model: 64
-  pointwise_heads: 4
-  pointwise_ffn: 64
-  head_widths: [64, 32, 32]
-  # CPU SDPA has no fused kernel with attention dropout: with it, each layer materialises its
-  # (2N, 2N) maps and a Bernoulli mask. At these widths the Bernoulli masks of the other
-  # dropouts are also a sizeable share of a step, and 8 epochs do not overfit: all off.
-  attention_dropout: 0.0
-  dropout: 0.0
-  rgb_dropout: [0.0, 0.0, 0.0]
-  # The rotation recipe (README, "What the main job learns"; tools/rotation_recipe.py ablates
-  # each lever). The paper preset keeps the paper's settings.
-  rotation_repr: 6d          # continuous 6D rotation instead of the quaternion
-  center_points: true        # the geometry branch sees the points minus their median
-  decoder_init_scale: 0.03   # the reconstruction starts object-sized: no Chamfer-dominated start
-  symmetry_copies: 72        # symmetry head: pose up to the shape symmetries + which copy
+# Model widths per model family: conf/model/scale/<family>/cpu.yaml (each model's own file).
 
 data:
   num_points: 128

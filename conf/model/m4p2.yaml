@@ -1,8 +1,10 @@
 # DTTDNet variant m4p2: 4 modality-fusion layers, 2 point-wise fusion layers.
-# Widths come from the schema (the paper's) and are shrunk by the scale preset (experiment=...).
-# GFF is off unless the user appends it: `+gff=true`.
+# Widths: the constructor's (the paper's), shrunk by the scale preset's file
+# model/scale/dttdnet/<experiment>.yaml. GFF is off unless the user appends it: `+gff=true`.
+# The decoder is built only when a Chamfer loss uses it (cdl=none: no decoder).
 defaults:
-  - model_schema
+  - DTTDNet_schema          # every constructor argument a typed key (dttd.lit.config)
+  - optional scale/dttdnet@_here_: ${experiment}
   - _self_
 
 _target_: dttd.models.DTTDNet
@@ -10,3 +12,4 @@ num_points: ${data.num_points}
 modality_layers: 4
 pointwise_layers: 2
 gff: ${oc.select:gff,false}
+decoder: ${chamfer_on:${oc.select:cdl.reference,cad}}

@@ -16,7 +16,12 @@ def _metrics(run_dir):
 
 @pytest.mark.parametrize(
     ("forms", "gff"),
-    [(("model=m8p4", "+gff=true"), True), (("++gff=true",), True), (("+gff=false",), False)],
+    [
+        (("model=m8p4", "+gff=true"), True),
+        # The other two forms take the same path through Hydra (the slow suite runs them).
+        pytest.param(("++gff=true",), True, marks=pytest.mark.slow),
+        pytest.param(("+gff=false",), False, marks=pytest.mark.slow),
+    ],
 )
 def test_gff_cli_forms(tiny_cli, forms, gff):
     proc, run_dir = tiny_cli("train.py", "debug=fast", *forms)
@@ -26,12 +31,14 @@ def test_gff_cli_forms(tiny_cli, forms, gff):
     assert _metrics(run_dir)["run"]["net"]["gff"] is gff
 
 
+@pytest.mark.slow
 def test_paper_preset_composes_on_the_cli(run_script):
     proc = run_script("train.py", "experiment=paper", "--cfg", "job", timeout=120)
     assert "preset: paper" in proc.stdout and "num_points: 1000" in proc.stdout
     assert "source: dttd_mobile" in proc.stdout and "d_rgb: 256" in proc.stdout
 
 
+@pytest.mark.slow
 def test_unknown_key_fails_before_any_work(tiny_cli):
     with pytest.raises(AssertionError, match=r"did you mean 'modality_layers'"):
         tiny_cli("train.py", "+model.modality_layer=3")
@@ -55,6 +62,7 @@ def test_csv_logger_then_eval_from_checkpoint(tiny_cli):
         tiny_cli("eval.py", f"ckpt_path={ckpt}", "model=m8p4")
 
 
+@pytest.mark.slow  # tests/reliability/test_wandb_offline.py covers it in the default suite
 def test_wandb_offline_needs_no_network_and_does_not_hang(tiny_cli):
     # An unreachable server: an offline run must never try it.
     env = {"WANDB_BASE_URL": "http://127.0.0.1:9", "WANDB_API_KEY": "", "WANDB_MODE": ""}
@@ -94,6 +102,7 @@ def _odd_test_split(data_dir, target):
     return sum(per_frame[f] for f in frames)
 
 
+@pytest.mark.slow
 @pytest.mark.ddp
 def test_ddp_metrics_match_single_process_eval(tiny_cli, tiny_data_dir, tmp_path):
     count = _odd_test_split(tiny_data_dir, tmp_path / "odd_test.txt")
@@ -144,3 +153,15 @@ def test_ddp_metrics_match_single_process_eval(tiny_cli, tiny_data_dir, tmp_path
             for name, x, y in zip(header[exact:], a[exact:], b[exact:], strict=True):
                 tol = 1e-3 if name.endswith("_deg") else 2e-6
                 assert float(x) == pytest.approx(float(y), abs=tol), name
+
+
+@pytest.mark.ddp
+@pytest.mark.slow
+@pytest.mark.parametrize("model", [("model=m2p1", "cdl=none"), ("model=densefusion",)])
+def test_ddp_trains_networks_without_a_decoder(tiny_cli, model):
+    """find_unused_parameters is off (conf/trainer/ddp*.yaml): every parameter built must get a
+    gradient, so cdl=none builds no decoder and DenseFusion has none."""
+    _, run_dir = tiny_cli("train.py", "trainer=ddp_cpu", "debug=fast", *model, timeout=300)
+    run = _metrics(run_dir)["run"]
+    assert run["world_size"] == 2
+    assert run["cdl"]["reference"] == "none"

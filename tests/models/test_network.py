@@ -2,14 +2,24 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
+from tests.compose import CONF
 from torch import nn
 
-from dttd.models import VARIANTS, DTTDNet, select_pose
+from dttd.models import DTTDNet, select_pose
 from dttd.models.fusion import EncoderLayer
 
 NUM_CLASSES = 5
+
+#: The DTTDNet variants that conf/model/ offers, mXpY -> (X, Y).
+VARIANTS = {
+    p.stem: (int(m[1]), int(m[2]))
+    for p in (CONF / "model").glob("m*p*.yaml")
+    if (m := re.fullmatch(r"m(\d+)p(\d+)", p.stem))
+}
 
 
 def _forward(net, b, **kw):

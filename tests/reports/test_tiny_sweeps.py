@@ -58,15 +58,22 @@ def test_rerun_reuses_finished_jobs_and_tables_rebuild_without_training(
 
 @pytest.mark.slow
 def test_every_sweep_runs_at_tiny_scale_with_shared_jobs_run_once(tmp_path):
-    """All four sweeps, one seed, two noise strengths: 11 distinct jobs serve 14 table cells."""
+    """Every sweep, one seed, two noise strengths: 13 distinct jobs serve 18 table cells (the
+    comparison's DTTDNet row is the GFF table's M8P4 + GFF job)."""
     reports = tmp_path / "reports"
     proc = run_reports("run", "--scale", "tiny", "--set", "seed=0",
                        "--set", "data.synthetic.lidar.strength=0.1,1.0",
                        "--root", str(tmp_path / "sweeps"), "--reports", str(reports),
                        "--data-dir", str(tmp_path / "data"), "--threads", "1", timeout=1800)  # fmt: skip
-    assert "11 distinct jobs (16 table cells; 3 jobs serve several tables)" in proc.stdout
-    assert len(list((tmp_path / "sweeps" / "jobs").iterdir())) == 11
-    for name in ("ablation_gff", "ablation_cdl", "ablation_fusion", "robustness_noise"):
+    assert "13 distinct jobs (18 table cells; 3 jobs serve several tables)" in proc.stdout
+    assert len(list((tmp_path / "sweeps" / "jobs").iterdir())) == 13
+    for name in (
+        "ablation_gff",
+        "ablation_cdl",
+        "ablation_fusion",
+        "robustness_noise",
+        "comparison",
+    ):
         rows = list(csv.DictReader(open(reports / f"{name}.csv")))
         assert rows and all(r["state"] == "done" for r in rows), name
     for name in ("shadow_add_vs_depth_add", "robustness_add_auc_vs_depth_add",

@@ -11,7 +11,9 @@ from typing import TypedDict
 
 import torch
 
-__all__ = ["SAMPLE_KEYS", "Sample", "validate_sample"]
+from dttd.geometry import random_rotation, transform_points
+
+__all__ = ["SAMPLE_KEYS", "Sample", "random_batch", "validate_sample"]
 
 
 class Sample(TypedDict):
@@ -63,3 +65,31 @@ def validate_sample(sample: dict) -> None:
         raise ValueError("valid must be a bool scalar tensor")
     if sample["obj_id"].dtype != torch.int64 or sample["obj_id"].ndim != 0:
         raise ValueError("obj_id must be an int64 scalar tensor")
+
+
+def random_batch(
+    B: int = 3, S: int = 32, N: int = 48, M: int = 40, num_classes: int = 5, seed: int = 0
+) -> dict:
+    """A random batch in the sample contract's layout, for tests and benchmarks (no data):
+    ``B`` instances of a random ``(M, 3)`` object 0.1 m across, about 0.7 m in front of the
+    camera under a random pose; ``N`` observed points drawn from its posed model points with
+    3 mm noise; a random ``S x S`` crop and ``choose``; classes ``0..num_classes-1`` in turn."""
+    g = torch.Generator().manual_seed(seed)
+    model_points = (torch.rand(B, M, 3, generator=g) - 0.5) * 0.1
+    R = random_rotation(B, generator=g)
+    t = torch.tensor([0.0, 0.0, 0.7]) + 0.05 * torch.randn(B, 3, generator=g)
+    target = transform_points(R, t, model_points)
+    idx = torch.randint(0, M, (B, N), generator=g)
+    points = target.gather(1, idx[..., None].expand(-1, -1, 3)) + 0.003 * torch.randn(
+        B, N, 3, generator=g
+    )
+    return {
+        "rgb": torch.randn(B, 3, S, S, generator=g),
+        "points": points,
+        "choose": torch.randint(0, S * S, (B, N), generator=g),
+        "model_points": model_points,
+        "target": target,
+        "R": R,
+        "t": t,
+        "obj_id": torch.arange(B) % num_classes,
+    }

@@ -2,11 +2,13 @@
 
 The YAML files under ``conf/`` are the configuration; the dataclasses here are their *schemas*.
 Each is registered in Hydra's ConfigStore and named first in the matching defaults list
-(``train.yaml`` -> ``train_schema``, ``model/*.yaml`` -> ``model_schema``, ...), so Hydra rejects
-an unknown key (``model.modality_layer=3``) or a wrong type (``model.modality_layers=abc``) while
-composing, with the offending key in the message. :func:`validate_config` runs before any work
-starts and also catches what Hydra lets through: keys appended with ``+`` and keys that the
-instantiated class does not accept (every ``_target_`` node is checked against its signature).
+(``train.yaml`` -> ``train_schema``, ``cdl/*.yaml`` -> ``cdl_schema``, ...), so Hydra rejects an
+unknown key or a wrong type while composing, with the offending key in the message.
+:func:`validate_config` runs before any work starts and also catches what Hydra lets through:
+keys appended with ``+`` and keys that the instantiated class does not accept. Every
+``_target_`` node (the model, the data module, the trainer, loggers, callbacks) is checked
+against its target's signature, so ``model`` needs no schema of its own: any network class is
+validated by its constructor (``model.modality_layer=3`` -> "did you mean 'modality_layers'").
 
 ``gff`` is deliberately *not* declared anywhere (docs/REFERENCE.md section 4): it is absent unless the user
 appends it (``+gff=true``, ``++gff=true``, ``+gff=false``) and ``model.gff`` reads it with
@@ -15,6 +17,7 @@ appends it (``+gff=true``, ``++gff=true``, ``+gff=false``) and ``model.gff`` rea
 
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
 import difflib
 import importlib
@@ -22,6 +25,7 @@ import inspect
 import os
 import types
 import typing
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,11 +38,11 @@ __all__ = [
     "ConfigError",
     "EvalConfig",
     "LossConfig",
-    "NetConfig",
     "NonfiniteLossConfig",
     "OptimConfig",
     "PathsConfig",
     "TrainConfig",
+    "model_schema",
     "project_root",
     "register_configs",
     "validate_config",
@@ -60,51 +64,6 @@ def project_root() -> Path:
 # --------------------------------------------------------------------------------------------
 # Schemas
 # --------------------------------------------------------------------------------------------
-@dataclass
-class NetConfig:
-    """DTTDNet's constructor arguments (``num_classes`` comes from the datamodule at setup).
-
-    Widths default to the paper's; the CPU and tiny presets (``experiment=cpu|tiny``) shrink them.
-    """
-
-    _target_: str = "dttd.models.DTTDNet"
-    num_points: int = 1000
-    modality_layers: int = 8
-    pointwise_layers: int = 4
-    gff: bool = False
-    rgb_base_width: int = 64
-    rgb_batch_norm: bool = True
-    psp_bins: list[int] = field(default_factory=lambda: [1, 2, 3, 6])
-    psp_channels: int = 1024
-    up_channels: list[int] = field(default_factory=lambda: [512, 256, 256])
-    rgb_dropout: list[float] = field(default_factory=lambda: [0.3, 0.15, 0.15])
-    d_rgb: int = 256
-    rgb_log_softmax: bool = False
-    rgb_input_scale: str = "unit"  # unit | official_255
-    point_widths: list[int] = field(default_factory=lambda: [64, 128])
-    point_global_width: int = 1024
-    point_code_dim: int = 256
-    decoder_widths: list[int] = field(default_factory=lambda: [512, 1024])
-    decoder: bool = True
-    modality_d_model: int = 256
-    modality_heads: int = 4
-    modality_ffn: int = 512
-    pointwise_d_model: int = 512
-    pointwise_heads: int = 8
-    pointwise_ffn: int = 512
-    dropout: float = 0.1
-    attention_dropout: float | None = None  # None = dropout (official); CPU preset: 0
-    gff_dropout: float = 0.0
-    head_widths: list[int] = field(default_factory=lambda: [640, 256, 128])
-    rotation_repr: str = "quat"  # quat (paper) | 6d
-    center_points: bool = False  # geometry branch sees points minus their median (CPU preset)
-    decoder_init_scale: float = 1.0  # decoder LayerNorm gain at init (official 1.0)
-    coordinate_head: bool = False  # per-point object coordinates for loss.coord_weight
-    symmetry_copies: int = 0  # >0: symmetry head over this many shape-symmetric copies
-    copy_classifier: str = "pooled"  # pooled | texture: how the symmetry head tells the copy
-    copy_cnn_width: int = 0  # >0: the symmetry head also sees a small CNN of the crop
-
-
 @dataclass
 class CDLConfig:
     """Chamfer-distance loss: which reference set supervises the decoder, and its weight."""
@@ -175,7 +134,7 @@ class _RunConfig:
     tags: list[str] = field(default_factory=list)
     seed: int | None = 42
     ckpt_path: str | None = None
-    model: NetConfig = MISSING
+    model: Any = MISSING  # checked against its _target_'s signature (validate_config)
     data: Any = MISSING
     trainer: Any = MISSING
     logger: Any = None
@@ -213,16 +172,89 @@ class EvalConfig(_RunConfig):
     resume_in_place: Any = None
 
 
+def _schema_type(annotation: Any) -> Any:
+    """A constructor annotation as a type a structured config can hold."""
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if annotation in (int, float, bool, str):
+        return annotation
+    if origin in (typing.Union, types.UnionType) and type(None) in args:
+        rest = [a for a in args if a is not type(None)]
+        inner = _schema_type(rest[0]) if len(rest) == 1 else Any
+        return Any if inner is Any else typing.Optional[inner]  # noqa: UP045  (dataclass field type)
+    if origin is typing.Literal:
+        kinds = {type(a) for a in args}
+        return kinds.pop() if len(kinds) == 1 else Any
+    if origin in (list, tuple, Sequence, collections.abc.Sequence) and args:
+        inner = _schema_type(args[0])
+        return list[inner] if inner in (int, float, bool, str) else Any  # type: ignore[valid-type]
+    return Any
+
+
+def _list_of(values: Sequence[Any]) -> Callable[[], list[Any]]:
+    return lambda: list(values)
+
+
+def model_schema(cls: type) -> type:
+    """A structured-config schema derived from a network's constructor (its defaults stay in the
+    constructor): every argument but ``num_classes`` becomes a typed key of ``model`` with its
+    default, so ``model.dropout=0.2`` works on any key and a wrong type fails while composing."""
+    hints = typing.get_type_hints(cls.__init__)  # type: ignore[misc]
+    fields: list[tuple[str, Any, Any]] = [
+        ("_target_", str, field(default=f"{cls.__module__}.{cls.__qualname__}"))
+    ]
+    for name, param in inspect.signature(cls).parameters.items():
+        if name == "num_classes" or param.kind in (param.VAR_POSITIONAL, param.VAR_KEYWORD):
+            continue
+        kind = _schema_type(hints.get(name, Any))
+        default = param.default
+        if default is inspect.Parameter.empty:
+            fields.append((name, kind, field(default=MISSING)))
+        elif isinstance(default, tuple | list):
+            fields.append((name, kind, field(default_factory=_list_of(default))))
+        else:
+            fields.append((name, kind, field(default=default)))
+    return dataclasses.make_dataclass(f"{cls.__name__}Schema", fields)
+
+
+def _model_targets() -> list[str]:
+    """The ``_target_`` of every file under ``conf/model/`` (read, not composed)."""
+    targets = []
+    for path in sorted((project_root() / "conf" / "model").glob("*.yaml")):
+        node = OmegaConf.load(path)
+        target = node.get("_target_") if isinstance(node, DictConfig) else None
+        if isinstance(target, str) and target not in targets:
+            targets.append(target)
+    return targets
+
+
+def register_model_schemas() -> None:
+    """``model/<ClassName>_schema`` for the network of every ``conf/model/*.yaml``: a model file
+    that names it first in its defaults list gets every constructor argument as a typed key."""
+    from hydra.utils import get_class
+
+    cs = ConfigStore.instance()
+    for target in _model_targets():
+        try:
+            cls = get_class(target)
+        except Exception:  # a broken target is reported by validate_config, naming the file
+            continue
+        cs.store(group="model", name=f"{cls.__name__}_schema", node=model_schema(cls))
+
+
 def register_configs() -> None:
     """Register the schemas (idempotent) and the ``project_root`` resolver."""
     cs = ConfigStore.instance()
+    register_model_schemas()
     cs.store(name="train_schema", node=TrainConfig)
     cs.store(name="eval_schema", node=EvalConfig)
-    cs.store(group="model", name="model_schema", node=NetConfig)
     cs.store(group="cdl", name="cdl_schema", node=CDLConfig)
     cs.store(group="paths", name="paths_schema", node=PathsConfig)
     if not OmegaConf.has_resolver("project_root"):
         OmegaConf.register_new_resolver("project_root", lambda: str(project_root()))
+    if not OmegaConf.has_resolver("chamfer_on"):
+        # A model's reconstruction decoder is built only when a Chamfer loss trains it.
+        OmegaConf.register_new_resolver("chamfer_on", lambda reference: str(reference) != "none")
     if not OmegaConf.has_resolver("wandb_offline"):
         # Offline unless the user asked W&B for online mode through its own variable.
         OmegaConf.register_new_resolver(

@@ -1,4 +1,7 @@
-"""DTTDLitModule: DTTDNet + PoseLoss + PoseMetrics under Lightning.
+"""DTTDLitModule: a pose network + PoseLoss + PoseMetrics under Lightning.
+
+The network is any class that meets the contract of :mod:`dttd.models.contract` (DTTDNet,
+DenseFusion, or a new one): built from the ``model`` config, checked on its first output.
 
 The network is built in :meth:`configure_model`, once the datamodule has told the module how many
 classes the dataset has; the metrics are built in :meth:`setup` from the datamodule's evaluation
@@ -43,7 +46,7 @@ from dttd.lit.schedule import WarmupCosineLR
 from dttd.metrics.spec import logged_keys
 
 if TYPE_CHECKING:
-    from dttd.models import DTTDNet
+    from torch import nn
 
 __all__ = ["METRIC_KEYS", "DTTDLitModule", "NonFiniteLossError", "shape_symmetry_table"]
 
@@ -108,10 +111,11 @@ def _set_rng_state(state: Mapping[str, Any]) -> None:
 
 
 class DTTDLitModule(pl.LightningModule):
-    """Trains and evaluates one DTTDNet variant.
+    """Trains and evaluates one pose network.
 
     Args:
-        net: DTTDNet's config (``_target_`` + kwargs, without ``num_classes``).
+        net: the network's config (``_target_`` + constructor kwargs, without ``num_classes``;
+            see :mod:`dttd.models.contract`).
         cdl: ``{"reference": cad|cad_posed|depth|none, "weight": float}``.
         loss: ``{"w": float}``, the confidence weight of the ADD loss.
         optim: AdamW + schedule settings (see ``dttd.lit.config.OptimConfig``).
@@ -152,7 +156,8 @@ class DTTDLitModule(pl.LightningModule):
             symmetry_weight=float(loss.get("symmetry_weight", 0.02)),
             symmetry_target=str(loss.get("symmetry_target", "nearest")),
         )
-        self.net: DTTDNet | None = None
+        self.net: nn.Module | None = None
+        self._output_checked = False  # the first forward's output is checked against the contract
         self.output_dir: Path | None = None  # where the test stage writes its tables
         self.test_summary: dict[str, Any] | None = None  # filled at the end of a test stage
         self.run_info: dict[str, Any] = {}  # extra fields for test/metrics.json
@@ -175,8 +180,20 @@ class DTTDLitModule(pl.LightningModule):
         """Instantiate the network for ``num_classes`` classes (once)."""
         if self.net is not None:
             return
+        from dttd.models.contract import model_label
+
         net_cfg = {k: v for k, v in dict(self.hparams["net"]).items()}
-        self.net = instantiate(net_cfg, num_classes=int(num_classes), _convert_="all")
+        net = instantiate(net_cfg, num_classes=int(num_classes), _convert_="all")
+        if (
+            self.loss_fn.cdl_reference != "none"
+            and self.loss_fn.cdl_weight > 0
+            and not getattr(net, "reconstructs", False)
+        ):
+            raise ValueError(
+                f"cdl.reference={self.loss_fn.cdl_reference} trains a reconstruction, but the "
+                f"{model_label(net_cfg)} network has none (no decoder): use cdl=none"
+            )
+        self.net = net
         self.hparams["num_classes"] = int(num_classes)
 
     def _datamodule(self):
@@ -196,7 +213,7 @@ class DTTDLitModule(pl.LightningModule):
         ):
             # The copies come from the data (a checkpoint's own table is loaded over them).
             assert self.net is not None
-            self.net.set_symmetries(self.shape_symmetry_lut, self.shape_symmetry_counts)
+            cast(Any, self.net).set_symmetries(self.shape_symmetry_lut, self.shape_symmetry_counts)
 
     def setup(self, stage: str) -> None:
         from dttd.metrics import PoseMetrics
@@ -241,7 +258,13 @@ class DTTDLitModule(pl.LightningModule):
     # ---------------------------------------------------------------- forward
     def forward(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         assert self.net is not None, "the network is built in configure_model"
-        return self.net(batch["rgb"], batch["points"], batch["choose"], batch["obj_id"])
+        out = self.net(batch["rgb"], batch["points"], batch["choose"], batch["obj_id"])
+        if not self._output_checked:
+            from dttd.models.contract import check_pose_output
+
+            check_pose_output(out, *batch["points"].shape[:2])
+            self._output_checked = True
+        return out
 
     def in_symmetry_warmup(self) -> bool:
         """True while training uses the shape-symmetry-aware loss (``loss.symmetry_warmup_epochs``,
@@ -398,13 +421,13 @@ class DTTDLitModule(pl.LightningModule):
         if valid is None or bool(valid.all()):
             self.val_loss.update(self._loss(out, batch)["loss"].float(), len(batch["obj_id"]))
         assert self.net is not None
-        R, t, _ = self.net.select_pose(out)
+        R, t, _ = cast(Any, self.net).select_pose(out)  # the contract's (dttd.models.contract)
         self._update_pose_metric("val", R, t, batch)
 
     def test_step(self, batch: Mapping[str, Any], batch_idx: int) -> None:
         out = self(batch)
         assert self.net is not None
-        R, t, _ = self.net.select_pose(out)
+        R, t, _ = cast(Any, self.net).select_pose(out)  # the contract's (dttd.models.contract)
         self._update_pose_metric("test", R, t, batch)
         if self.hparams["baseline"]:
             R0, t0 = centroid_baseline(batch["points"])

@@ -33,6 +33,7 @@ from dttd.lit.config import (
 from dttd.lit.disk import check_output_dir
 from dttd.lit.loggers import build_loggers, finish_loggers
 from dttd.lit.module import DTTDLitModule
+from dttd.models.contract import full_model_config, model_label
 from dttd.utils.console import print_config_tree, print_preset, print_summary
 
 __all__ = [
@@ -61,7 +62,7 @@ def build_datamodule(data_cfg: DictConfig) -> pl.LightningDataModule:
 def _module_kwargs(resolved: dict[str, Any]) -> dict[str, Any]:
     """DTTDLitModule's arguments from the resolved config (:func:`resolved_container`)."""
     return {
-        "net": resolved["model"],
+        "net": full_model_config(resolved["model"]),
         "cdl": resolved["cdl"],
         "loss": resolved["loss"],
         "optim": resolved["optim"],
@@ -84,8 +85,8 @@ def check_resume_config(
     net_diff = _diff(trained["net"], asked["net"])
     if net_diff:
         raise CheckpointError(
-            f"{path}: the checkpoint is a {_variant(trained['net'])} network but this run "
-            f"configures {_variant(asked['net'])} (differs in {net_diff}): resume with the "
+            f"{path}: the checkpoint is a {model_label(trained['net'])} network but this run "
+            f"configures {model_label(asked['net'])} (differs in {net_diff}): resume with the "
             "checkpoint's own model config"
         )
     changed: dict[str, str] = {}
@@ -293,6 +294,10 @@ def _override_key(override: str) -> str:
     return override.lstrip("~+").split("=", 1)[0].split("@", 1)[0]
 
 
+def _plain_dict(node: DictConfig) -> dict[str, Any]:
+    return cast(dict[str, Any], OmegaConf.to_container(node, resolve=True))
+
+
 def merge_eval_config(cfg: DictConfig, run_cfg: DictConfig, overrides: Sequence[str]) -> DictConfig:
     """The training run's config with the eval run's paths, trainer, logger and data overrides.
 
@@ -300,13 +305,16 @@ def merge_eval_config(cfg: DictConfig, run_cfg: DictConfig, overrides: Sequence[
     """
     model_overrides = [o for o in overrides if _override_key(o).split(".")[0] in _MODEL_OVERRIDES]
     if model_overrides:
-        asked = cast(dict[str, Any], OmegaConf.to_container(cfg.model, resolve=True))
-        trained = cast(dict[str, Any], OmegaConf.to_container(run_cfg.model, resolve=True))
+        probe = cfg.copy()  # the asked model in the run's own context (its cdl: the decoder)
+        with open_dict(probe):
+            probe.cdl = run_cfg.get("cdl")
+        asked = full_model_config(_plain_dict(probe.model))
+        trained = full_model_config(_plain_dict(run_cfg.model))
         if asked != trained:
             diff = sorted(k for k in set(asked) | set(trained) if asked.get(k) != trained.get(k))
             raise ConfigError(
-                f"the checkpoint was trained as {_variant(trained)}, but the overrides "
-                f"{model_overrides} ask for {_variant(asked)} (differs in {diff}). "
+                f"the checkpoint was trained as {model_label(trained)}, but the overrides "
+                f"{model_overrides} ask for {model_label(asked)} (differs in {diff}). "
                 "src/eval.py evaluates a checkpoint with its own training config: drop those "
                 "overrides."
             )
@@ -335,11 +343,6 @@ def merge_eval_config(cfg: DictConfig, run_cfg: DictConfig, overrides: Sequence[
     return merged
 
 
-def _variant(model: dict) -> str:
-    gff = "+GFF" if model.get("gff") else ""
-    return f"m{model.get('modality_layers')}p{model.get('pointwise_layers')}{gff}"
-
-
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
     """Test a checkpoint on the test split (and/or predict on unlabeled frames)."""
     ckpt_path = cfg.get("ckpt_path")
@@ -351,16 +354,16 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     if run_cfg is None:
         # No saved run config next to the checkpoint: its hyperparameters define the model.
         with open_dict(cfg):
-            cfg.model = OmegaConf.merge(cfg.model, hparams["net"])
+            cfg.model = OmegaConf.create(full_model_config(hparams["net"]))
             cfg.data.num_points = hparams["net"]["num_points"]
     else:
         cfg = merge_eval_config(cfg, run_cfg, _user_overrides())
-        trained_net = {k: v for k, v in hparams["net"].items()}
-        composed = cast(dict[str, Any], OmegaConf.to_container(cfg.model, resolve=True))
+        trained_net = full_model_config(hparams["net"])
+        composed = full_model_config(_plain_dict(cfg.model))
         if composed != trained_net:
             raise ConfigError(
-                f"{ckpt_path}: the run's saved config ({_variant(composed)}) does not match the "
-                f"checkpoint's hyperparameters ({_variant(trained_net)})"
+                f"{ckpt_path}: the run's saved config ({model_label(composed)}) does not match the "
+                f"checkpoint's hyperparameters ({model_label(trained_net)})"
             )
     output_dir, resolved = _prepare_run(cfg, EvalConfig)
     result: dict[str, Any] = {"output_dir": str(output_dir)}

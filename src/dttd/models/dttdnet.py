@@ -1,76 +1,39 @@
 """DTTDNet: RGB branch + geometry branch (+ GFF) -> modality fusion -> point-wise fusion -> heads.
 
-Defaults are the paper's (docs/REFERENCE.md section 1); every width is a keyword so a small CPU preset is
-just settings (see :data:`CPU_PRESET`). Variant ``mXpY`` = ``modality_layers=X, pointwise_layers=Y``.
+Defaults are the paper's (docs/REFERENCE.md section 1) and stand here only; every width is a
+keyword, so a scale preset is just settings (``conf/model/scale/dttdnet/<preset>.yaml``).
+Variant ``mXpY`` = ``modality_layers=X, pointwise_layers=Y`` (``conf/model/mXpY.yaml``).
 """
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Sequence
 from typing import Literal
 
 import torch
 from torch import nn
 
-from dttd.geometry import matrix_to_quaternion, quaternion_to_matrix
+from dttd.geometry import matrix_to_quaternion
+from dttd.models.contract import select_pose
 from dttd.models.fusion import ModalityFusion, PointwiseFusion
 from dttd.models.gff import GlobalFilter
-from dttd.models.heads import ClassHead, CropCNN, PoseHeads, TextureCopyClassifier
+from dttd.models.heads import (
+    ClassHead,
+    CropCNN,
+    PoseHeads,
+    SymmetryCopies,
+    TextureCopyClassifier,
+)
 from dttd.models.point_encoder import PointAutoEncoder
 from dttd.models.rgb_encoder import RGBEncoder
 
-__all__ = ["CPU_PRESET", "VARIANTS", "DTTDNet", "select_pose"]
-
-VARIANTS = {
-    "m0p6": (0, 6),
-    "m2p1": (2, 1),
-    "m2p2": (2, 2),
-    "m2p4": (2, 4),
-    "m4p2": (4, 2),
-    "m8p4": (8, 4),
-}
-
-# About 0.4M parameters (with m2p1, 20 classes, 256 points): trains on 2 CPU cores.
-CPU_PRESET = dict(
-    rgb_base_width=8,
-    psp_channels=64,
-    up_channels=(32, 32, 32),
-    d_rgb=32,
-    point_widths=(16, 32),
-    point_global_width=128,
-    point_code_dim=32,
-    decoder_widths=(64, 128),
-    modality_d_model=32,
-    modality_ffn=64,
-    modality_heads=2,
-    pointwise_d_model=64,
-    pointwise_ffn=64,
-    pointwise_heads=4,
-    head_widths=(64, 32, 32),
-)
-
+__all__ = ["DTTDNet", "select_pose"]
 
 #: How a symmetry head tells the copy (``DTTDNet(copy_classifier=...)``).
 COPY_CLASSIFIERS = ("pooled", "texture")
 
 
-def select_pose(out: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The prediction of each instance's most confident point (its ``rot`` matrix where the
-    output has one, else its quaternion).
-
-    Returns ``R (B, 3, 3)``, ``t (B, 3)`` metres, ``conf (B,)``.
-    """
-    conf, best = out["conf"].max(dim=1)
-    t = out["trans"].gather(1, best[:, None, None].expand(-1, 1, 3)).squeeze(1)
-    if "rot" in out:
-        R = out["rot"].gather(1, best[:, None, None, None].expand(-1, 1, 3, 3)).squeeze(1)
-        return R, t, conf
-    quat = out["quat"].gather(1, best[:, None, None].expand(-1, 1, 4)).squeeze(1)
-    return quaternion_to_matrix(quat), t, conf
-
-
-class DTTDNet(nn.Module):
+class DTTDNet(SymmetryCopies, nn.Module):
     """Args (defaults = the paper's DTTD-Mobile model, ``m8p4``):
     num_classes: number of object classes (heads have one output set per class).
     num_points: N, the configured point count (GFF filter length, decoder output size).
@@ -126,9 +89,6 @@ class DTTDNet(nn.Module):
         the Chamfer term dominates the first part of training; e.g. 0.03 starts it object-sized).
     """
 
-    symmetry_table: torch.Tensor  # buffers of a network with a symmetry head
-    symmetry_valid: torch.Tensor
-
     def __init__(
         self,
         num_classes: int,
@@ -180,6 +140,7 @@ class DTTDNet(nn.Module):
             rgb_base_width, rgb_batch_norm, psp_bins, psp_channels, up_channels, rgb_dropout, d_rgb,
             rgb_log_softmax, rgb_input_scale,
         )  # fmt: skip
+        self.reconstructs = bool(decoder)  # the contract's flag: outputs ``recon``
         self.geometry = PointAutoEncoder(
             num_points,
             point_widths,
@@ -249,11 +210,7 @@ class DTTDNet(nn.Module):
                     head_widths,
                 )  # fmt: skip
             self.copy_classifier = copy_classifier
-            eye = torch.eye(4).expand(num_classes, self.symmetry_copies, 4, 4).clone()
-            self.register_buffer("symmetry_table", eye)
-            valid = torch.zeros(num_classes, self.symmetry_copies, dtype=torch.bool)
-            valid[:, 0] = True
-            self.register_buffer("symmetry_valid", valid)
+            self._init_symmetry_table(num_classes, self.symmetry_copies)
 
     def forward(
         self,
@@ -335,57 +292,10 @@ class DTTDNet(nn.Module):
             out["attention"] = {k: v.float() for k, v in attention.items()}
         return out
 
-    def set_symmetries(self, table: torch.Tensor, counts: torch.Tensor) -> None:
-        """Fill the symmetry head's copies: ``table (num_classes, K', 4, 4)`` (identity first,
-        padding after ``counts (num_classes,)`` copies) with ``K' <= symmetry_copies``."""
-        if self.symmetry_head is None:
-            raise RuntimeError("set_symmetries needs a network built with symmetry_copies > 0")
-        C, K = table.shape[:2]
-        if C != self.num_classes or K > self.symmetry_copies:
-            raise ValueError(
-                f"symmetry table {tuple(table.shape)} does not fit {self.num_classes} classes x "
-                f"{self.symmetry_copies} copies: raise model.symmetry_copies to {K}"
-            )
-        with torch.no_grad():
-            self.symmetry_table.copy_(torch.eye(4).expand_as(self.symmetry_table))
-            self.symmetry_table[:, :K] = table.to(self.symmetry_table)
-            k = torch.arange(self.symmetry_copies, device=counts.device)
-            self.symmetry_valid.copy_(k[None] < counts[:, None].clamp_min(1))
-
-    def _classify_copy(self, logits: torch.Tensor, out: dict, obj_id: torch.Tensor) -> dict:
-        """The raw pose ``(R, t)`` matches the ground truth's copy ``(R_gt S_R, t_gt + R_gt S_t)``
-        of the classified ``S``, so the ground truth is ``(R S_R^T, t - R S_R^T S_t)``."""
-        logits = logits.masked_fill(~self.symmetry_valid[obj_id], -1e4)  # (B, K)
-        k = logits.argmax(dim=-1)  # (B,)
-        S = self.symmetry_table[obj_id, k][:, None]  # (B, 1, 4, 4), the same for every point
-        R_raw, t_raw = out["rot"], out["trans"]
-        R = R_raw @ S[..., :3, :3].transpose(-1, -2).to(R_raw.dtype)
-        t = t_raw - (R @ S[..., :3, 3:].to(R.dtype)).squeeze(-1)
-        return {"sym_logits": logits, "rot_raw": R_raw, "trans_raw": t_raw, "rot": R,
-                "trans": t, "quat": matrix_to_quaternion(R.detach())}  # fmt: skip
-
     select_pose = staticmethod(select_pose)
 
-    @torch.inference_mode()
-    def predict(self, batch: dict, bf16: bool = False) -> dict[str, torch.Tensor]:
-        """Eval-mode pose of each instance of a batch (the sample contract's keys).
-
-        Returns ``R (B, 3, 3)``, ``t (B, 3)``, ``conf (B,)``; ``bf16`` runs under CPU/GPU
-        bfloat16 autocast. The module's train/eval mode is restored afterwards.
-        """
-        was_training = self.training
-        self.eval()
-        device = next(self.parameters()).device
-        ctx = (
-            torch.autocast(device.type, dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
-        )
-        try:
-            with ctx:
-                out = self(
-                    batch["rgb"].to(device), batch["points"].to(device), batch["choose"].to(device),
-                    batch["obj_id"].to(device),
-                )  # fmt: skip
-        finally:
-            self.train(was_training)
-        R, t, conf = select_pose(out)
-        return {"R": R, "t": t, "conf": conf}
+    @classmethod
+    def config_label(cls, model_cfg) -> str:
+        """``mXpY`` (+``+GFF``) of a DTTDNet model config."""
+        gff = "+GFF" if model_cfg.get("gff") else ""
+        return f"m{model_cfg.get('modality_layers', 8)}p{model_cfg.get('pointwise_layers', 4)}{gff}"

@@ -1,4 +1,4 @@
-"""Per-point, per-class pose heads of DTTDNet (docs/REFERENCE.md section 1, step 7).
+"""Per-point, per-class pose heads (DTTDNet, DenseFusion) (docs/REFERENCE.md section 1, step 7).
 
 Each head is an MLP ``in_dim -> 640 -> 256 -> 128 -> num_classes * k`` (as official). Only the
 output rows of each instance's class are evaluated: the last layer's weights are gathered per
@@ -10,13 +10,22 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["ROTATION_REPRS", "ClassHead", "PoseHeads", "TextureCopyClassifier", "rotation_from_6d"]
+from dttd.geometry import matrix_to_quaternion
+
+__all__ = [
+    "ROTATION_REPRS",
+    "ClassHead",
+    "PoseHeads",
+    "SymmetryCopies",
+    "TextureCopyClassifier",
+    "rotation_from_6d",
+]
 
 
 class ClassHead(nn.Module):
@@ -196,3 +205,57 @@ class PoseHeads(nn.Module):
         offset = self.conv_t(features, obj_id).float()
         conf = torch.sigmoid(self.conv_c(features, obj_id).float()).squeeze(-1)
         return rotation, offset, conf
+
+
+class SymmetryCopies:
+    """The copy bookkeeping of a symmetry head, shared by the networks that have one.
+
+    A network with ``symmetry_copies = K > 0`` predicts a *raw* pose: the ground truth composed
+    with one of the object's K shape-symmetric copies (the canonical one), and per instance
+    ``sym_logits (B, K)`` saying which copy that is. The copies are the ``symmetry_table`` buffer
+    ``(num_classes, K, 4, 4)`` (identity first) with ``symmetry_valid (num_classes, K)``, filled
+    from the data by :meth:`set_symmetries` and saved with the weights.
+    """
+
+    symmetry_table: torch.Tensor
+    symmetry_valid: torch.Tensor
+    symmetry_copies: int
+    symmetry_head: nn.Module | None
+    num_classes: int
+    register_buffer: Callable[..., None]  # nn.Module's, in the class this is mixed into
+
+    def _init_symmetry_table(self, num_classes: int, copies: int) -> None:
+        eye = torch.eye(4).expand(num_classes, copies, 4, 4).clone()
+        self.register_buffer("symmetry_table", eye)
+        valid = torch.zeros(num_classes, copies, dtype=torch.bool)
+        valid[:, 0] = True
+        self.register_buffer("symmetry_valid", valid)
+
+    def set_symmetries(self, table: torch.Tensor, counts: torch.Tensor) -> None:
+        """Fill the symmetry head's copies: ``table (num_classes, K', 4, 4)`` (identity first,
+        padding after ``counts (num_classes,)`` copies) with ``K' <= symmetry_copies``."""
+        if self.symmetry_head is None:
+            raise RuntimeError("set_symmetries needs a network built with symmetry_copies > 0")
+        C, K = table.shape[:2]
+        if C != self.num_classes or K > self.symmetry_copies:
+            raise ValueError(
+                f"symmetry table {tuple(table.shape)} does not fit {self.num_classes} classes x "
+                f"{self.symmetry_copies} copies: raise model.symmetry_copies to {K}"
+            )
+        with torch.no_grad():
+            self.symmetry_table.copy_(torch.eye(4).expand_as(self.symmetry_table))
+            self.symmetry_table[:, :K] = table.to(self.symmetry_table)
+            k = torch.arange(self.symmetry_copies, device=counts.device)
+            self.symmetry_valid.copy_(k[None] < counts[:, None].clamp_min(1))
+
+    def _classify_copy(self, logits: torch.Tensor, out: dict, obj_id: torch.Tensor) -> dict:
+        """The raw pose ``(R, t)`` matches the ground truth's copy ``(R_gt S_R, t_gt + R_gt S_t)``
+        of the classified ``S``, so the ground truth is ``(R S_R^T, t - R S_R^T S_t)``."""
+        logits = logits.masked_fill(~self.symmetry_valid[obj_id], -1e4)  # (B, K)
+        k = logits.argmax(dim=-1)  # (B,)
+        S = self.symmetry_table[obj_id, k][:, None]  # (B, 1, 4, 4), the same for every point
+        R_raw, t_raw = out["rot"], out["trans"]
+        R = R_raw @ S[..., :3, :3].transpose(-1, -2).to(R_raw.dtype)
+        t = t_raw - (R @ S[..., :3, 3:].to(R.dtype)).squeeze(-1)
+        return {"sym_logits": logits, "rot_raw": R_raw, "trans_raw": t_raw, "rot": R,
+                "trans": t, "quat": matrix_to_quaternion(R.detach())}  # fmt: skip

@@ -1,15 +1,18 @@
-"""Per-part parameter table of DTTDNet against the official release.
+"""Per-part parameter tables of DTTDNet and DenseFusion against their official releases.
 
-``python -m dttd.models.summary [--variant m8p4] [--gff] [--num-classes 20] [--num-points 1000]``
+``python -m dttd.models.summary [--model dttdnet|densefusion] [--variant m8p4] [--gff]
+[--num-classes N] [--num-points 1000]``
 
-The official per-part counts below were derived from the official release's module structure
-(20 classes, N = 1000, m8p4); they sum exactly to the published totals. Two differences with this
-implementation's default, both deliberate:
+The official per-part counts below were derived from the official releases' module structure
+(DTTDNet: 20 classes, N = 1000, m8p4; DenseFusion's PoseNet: 21 classes, N = 1000); they sum
+exactly to the published totals. Differences with this implementation's defaults, deliberate:
 
 * the official ResNet-18 (DenseFusion's) has no BatchNorm; the default here keeps torchvision's
   (+9,600 parameters; ``rgb_batch_norm=False`` reproduces the official structure);
 * the official PSPNet carries a classifier (Linear 256->256->21, 71,189 parameters) that its
-  forward never uses; it is not built here.
+  forward never uses; it is not built here (in either network);
+* DenseFusion here has no BatchNorm by default, like its release, so its count is the release's
+  minus that classifier exactly.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ import argparse
 from torch import nn
 
 __all__ = [
+    "OFFICIAL_DENSEFUSION",
+    "OFFICIAL_DENSEFUSION_PARTS",
     "OFFICIAL_M8P4",
     "OFFICIAL_M8P4_GFF",
     "OFFICIAL_PARTS",
@@ -31,7 +36,7 @@ OFFICIAL_M8P4_GFF = 39_824_928
 PSP_CLASSIFIER = 71_189  # unused in the official forward pass
 
 # Part -> module-name prefixes of DTTDNet.
-PARTS = {
+DTTDNET_PARTS = {
     "rgb encoder (ResNet-18)": ("rgb.feats.",),
     "psp": ("rgb.psp.",),
     "up-sampling + 1x1": ("rgb.up_", "rgb.final."),
@@ -58,11 +63,37 @@ OFFICIAL_PARTS = {
 }
 
 
+# Part -> module-name prefixes of DenseFusion.
+DENSEFUSION_PARTS = {
+    "rgb encoder (ResNet-18)": ("rgb.feats.",),
+    "psp": ("rgb.psp.",),
+    "up-sampling + 1x1": ("rgb.up_", "rgb.final."),
+    "point + colour convs, fusion": ("point_conv", "colour_conv", "fusion_conv"),
+    "symmetry head": ("symmetry_head.",),
+    "heads": ("heads.",),
+}
+
+# The official DenseFusion PoseNet, 21 classes, N = 1000.
+OFFICIAL_DENSEFUSION_PARTS = {
+    "rgb encoder (ResNet-18)": 11_166_912,
+    "psp": 3_671_040,
+    "up-sampling + 1x1": 2_546_083,
+    "psp classifier (unused)": PSP_CLASSIFIER,
+    "point + colour convs, fusion": 675_904,
+    "heads": 3_317_928,
+}
+OFFICIAL_DENSEFUSION = 21_449_056  # of which the PSPNet 17,455,224
+
+
 def parameter_table(net: nn.Module) -> list[tuple[str, int]]:
-    """``[(part, parameters), ..., ("total", n)]`` for a DTTDNet; every parameter in one part."""
-    counts = dict.fromkeys(PARTS, 0)
+    """``[(part, parameters), ..., ("total", n)]`` for a DTTDNet or a DenseFusion; every
+    parameter in one part."""
+    from dttd.models.densefusion import DenseFusion
+
+    parts = DENSEFUSION_PARTS if isinstance(net, DenseFusion) else DTTDNET_PARTS
+    counts = dict.fromkeys(parts, 0)
     for name, p in net.named_parameters():
-        part = next((k for k, prefixes in PARTS.items() if name.startswith(prefixes)), None)
+        part = next((k for k, prefixes in parts.items() if name.startswith(prefixes)), None)
         if part is None:
             raise KeyError(f"parameter {name} belongs to no part of the table")
         counts[part] += p.numel()
@@ -71,7 +102,7 @@ def parameter_table(net: nn.Module) -> list[tuple[str, int]]:
 
 def format_table(net: nn.Module, official: dict[str, int] | None) -> str:
     rows = dict(parameter_table(net))
-    lines = [f"{'part':<26}{'this':>13}{'official':>13}{'diff':>11}"]
+    lines = [f"{'part':<30}{'this':>13}{'official':>13}{'diff':>11}"]
     names = [k for k in rows if k != "total"]
     if official:
         names.insert(3, "psp classifier (unused)")
@@ -84,21 +115,36 @@ def format_table(net: nn.Module, official: dict[str, int] | None) -> str:
         )
         ref_s = "" if ref is None else f"{ref:,}"
         diff = "" if ref is None else f"{ours - ref:+,}"
-        lines.append(f"{name:<26}{ours:>13,}{ref_s:>13}{diff:>11}")
+        lines.append(f"{name:<30}{ours:>13,}{ref_s:>13}{diff:>11}")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> None:
-    from dttd.models.dttdnet import VARIANTS, DTTDNet
+    import re
+
+    from dttd.models.densefusion import DenseFusion
+    from dttd.models.dttdnet import DTTDNet
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--variant", default="m8p4", choices=sorted(VARIANTS))
+    ap.add_argument("--model", default="dttdnet", choices=("dttdnet", "densefusion"))
+    ap.add_argument("--variant", default="m8p4", help="DTTDNet's mXpY")
     ap.add_argument("--gff", action="store_true", help="only this setting; default: both")
-    ap.add_argument("--num-classes", type=int, default=20)
+    ap.add_argument("--num-classes", type=int, default=None, help="20 (DTTDNet) / 21 (DenseFusion)")
     ap.add_argument("--num-points", type=int, default=1000)
     args = ap.parse_args(argv)
-    m, p = VARIANTS[args.variant]
-    comparable = args.variant == "m8p4" and args.num_classes == 20 and args.num_points == 1000
+    if args.model == "densefusion":
+        classes = args.num_classes or 21
+        net: nn.Module = DenseFusion(classes, args.num_points)
+        official = OFFICIAL_DENSEFUSION_PARTS if (classes, args.num_points) == (21, 1000) else None
+        print(f"\nDenseFusion, {classes} classes, N={args.num_points}")
+        print(format_table(net, official))
+        return
+    match = re.fullmatch(r"m(\d+)p(\d+)", args.variant)
+    if match is None:
+        ap.error(f"--variant must look like m8p4, got {args.variant!r}")
+    m, p = int(match[1]), int(match[2])
+    classes = args.num_classes or 20
+    comparable = args.variant == "m8p4" and classes == 20 and args.num_points == 1000
     for gff in (True,) if args.gff else (False, True):
         official = None
         if comparable:
@@ -109,14 +155,14 @@ def main(argv: list[str] | None = None) -> None:
             )
             assert sum(official.values()) == (OFFICIAL_M8P4_GFF if gff else OFFICIAL_M8P4)
         for bn in (True, False):
-            net = DTTDNet(args.num_classes, args.num_points, m, p, gff, rgb_batch_norm=bn)
+            net = DTTDNet(classes, args.num_points, m, p, gff, rgb_batch_norm=bn)
             label = (
                 "default (torchvision BatchNorm)"
                 if bn
                 else "rgb_batch_norm=False (official structure)"
             )
             print(
-                f"\n{args.variant}{' + GFF' if gff else ''}, {args.num_classes} classes, N={args.num_points}: {label}"
+                f"\n{args.variant}{' + GFF' if gff else ''}, {classes} classes, N={args.num_points}: {label}"
             )
             print(format_table(net, official))
             if official:

@@ -5,7 +5,7 @@
     python -m dttd.reports estimate [SWEEP ...] [--scale ...]         # what `run` would do, how long
     python -m dttd.reports multirun SWEEP [--scale ...]               # equivalent plain Hydra multiruns
 
-SWEEP is a name in ``sweeps/`` (default: all four) or a path. Sweep outputs go to
+SWEEP is a name in ``sweeps/`` (default: every file there) or a path. Sweep outputs go to
 ``outputs/sweeps/<scale>/jobs/<key>/`` (``--root``), reports to ``reports/<scale>/``
 (``--reports``). ``-o KEY=VALUE`` adds a job override (part of the job's identity, e.g.
 ``-o data.root=/data/DTTD_Mobile``); ``--set seed=0`` replaces a sweep's own override of that key

@@ -59,6 +59,12 @@ PUBLISHED: dict[str, dict[str, dict[str, float]]] = {
         "m4p2": _row(71.76, 88.23, 20.01, 69.03),
         "m8p4": _row(72.03, 86.44, 19.86, 70.50),
     },
+    # The main comparison: DTTDNet's row is its final method (the CDL table's CAD row, as in the
+    # paper's comparison table); DenseFusion's < 1 cm rates are not in the paper.
+    "comparison": {
+        "DTTDNet (M8P4 + GFF, CDL on CAD)": _row(73.99, 88.10, 25.85, 67.75),
+        "DenseFusion": {"add_auc": 69.67, "adds_auc": 85.88},
+    },
 }
 
 #: Main comparison, average over the 18 DTTD-Mobile objects: method -> (ADD AUC, ADD-S AUC).

@@ -307,7 +307,11 @@ def identity_of(cfg: Any) -> dict:
     """
     from omegaconf import OmegaConf
 
+    from dttd.models.contract import full_model_config
+
     plain = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))  # a config: a dict
+    # Constructor defaults written out: a default given explicitly or not is the same job.
+    plain["model"] = full_model_config(plain["model"])
     for key in _IGNORED_KEYS:
         plain.pop(key, None)
     for key in _IGNORED_CALLBACKS:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import rich
 import rich.syntax
@@ -44,15 +44,12 @@ def print_config_tree(cfg: DictConfig, save_to: str | Path | None = None) -> Non
 
 @rank_zero_only
 def print_preset(cfg: DictConfig) -> None:
-    widths = (
-        f"rgb width {cfg.model.rgb_base_width}, d_rgb {cfg.model.d_rgb}, "
-        f"fusion d_model {cfg.model.modality_d_model}/{cfg.model.pointwise_d_model}"
-    )
-    gff = "+GFF" if cfg.model.gff else ""
+    from dttd.models.contract import model_label
+
+    model = cast(dict[str, Any], OmegaConf.to_container(cfg.model, resolve=True))
     rich.print(
         f"[bold]Preset:[/bold] {cfg.preset} ({cfg.preset_description}) | "
-        f"variant m{cfg.model.modality_layers}p{cfg.model.pointwise_layers}{gff}, {widths}, "
-        f"N {cfg.model.num_points}"
+        f"model {model_label(model)}, N {model.get('num_points')}"
     )
 
 
