@@ -54,7 +54,7 @@ format: $(STAMP) ## Apply ruff fixes and formatting
 
 SCALE ?= cpu
 .PHONY: ablation
-ablation: $(STAMP) ## Run the four paper-table sweeps (SCALE=cpu: 34 jobs, ~60 min on 2 free cores; SCALE=paper: GPU, add ARGS="-o data.root=... --launcher submitit_slurm"), reusing finished jobs, then write reports/$(SCALE)/
+ablation: $(STAMP) ## Run every sweep in sweeps/ (SCALE=cpu: 42 jobs; `python -m dttd.reports estimate` says how long; SCALE=paper: GPU, add ARGS="-o data.root=... --launcher submitit_slurm"), reusing finished jobs, then write reports/$(SCALE)/
 	$(PY) -m dttd.reports run --scale $(SCALE) $(ARGS)
 
 .PHONY: ablation-tables

@@ -5,7 +5,7 @@
 # On the scale's data, as every paper table: at experiment=paper DTTD-Mobile (or -o data.root=...),
 # at experiment=ablation_cpu the generated scene mix (so the DTTDNet row is the GFF table's own
 # job, run once). The same two models across the noise levels of the robustness sweep:
-# robustness_noise.yaml's DenseFusion row.
+# comparison_noise.yaml.
 # Run with reuse of finished jobs:   make ablation   |   python -m dttd.reports run comparison
 # Or as a plain Hydra multirun, one command per row:
 #   python src/train.py -m experiment=ablation_cpu seed=0,1 model=m8p4 +gff=true cdl=cad

@@ -1,5 +1,4 @@
-# Robustness to depth noise (the paper's claim; its Figures 1 and 8): DTTDNet variants and DenseFusion
-# (the paper's baseline, which it says degrades where DTTDNet stays flat) trained and
+# Robustness to depth noise (the paper's claim; its Figures 1 and 8): DTTDNet variants trained and
 # tested on synthetic iPhone-LiDAR data of increasing noise strength. Each strength is its own
 # generated dataset (the dataset is keyed by its generator config). Calibration of the strength
 # knob (mean depth-ADD): 0.03 ~ 0.009 m (YCB-Video-like), 0.1 ~ 0.027 m, 0.25 ~ 0.06 m,
@@ -11,7 +10,6 @@
 #   python src/train.py -m experiment=ablation_cpu data=synthetic data.root=null model=m8p4 seed=0,1 'data.synthetic.lidar.strength=0.03,0.25,1.0,2.0' +gff=true cdl=cad
 #   python src/train.py -m experiment=ablation_cpu data=synthetic data.root=null model=m8p4 seed=0,1 'data.synthetic.lidar.strength=0.03,0.25,1.0,2.0' cdl=cad
 #   python src/train.py -m experiment=ablation_cpu data=synthetic data.root=null model=m8p4 seed=0,1 'data.synthetic.lidar.strength=0.03,0.25,1.0,2.0' +gff=true cdl=none
-#   python src/train.py -m experiment=ablation_cpu data=synthetic data.root=null model=m8p4 seed=0,1 'data.synthetic.lidar.strength=0.03,0.25,1.0,2.0' model=densefusion
 name: robustness_noise
 title: "Robustness to depth noise: ADD versus depth-ADD on synthetic LiDAR data"
 published: null           # the paper shows this as a figure, not a table
@@ -19,7 +17,7 @@ per_object: false
 overrides:
   - data=synthetic        # explicit: experiment=paper would otherwise select DTTD-Mobile
   - data.root=null        # generated data even when the other sweeps get -o data.root=...
-  - model=m8p4             # DTTDNet rows; the DenseFusion row replaces it
+  - model=m8p4
   - seed=0,1
   - data.synthetic.lidar.strength=0.03,0.25,1.0,2.0
 rows:
@@ -29,5 +27,3 @@ rows:
     overrides: [cdl=cad]
   - label: M8P4 + GFF, no CDL
     overrides: [+gff=true, cdl=none]
-  - label: DenseFusion
-    overrides: [model=densefusion]

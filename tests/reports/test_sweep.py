@@ -54,15 +54,18 @@ def test_sweeps_cover_the_spec():
     strengths = {float(dict(j.params)["data.synthetic.lidar.strength"]) for j in robustness}
     assert min(strengths) <= 0.03 and max(strengths) >= 1.0  # depth-ADD ~0.01 m .. >0.25 m
     assert len({j.row for j in robustness}) >= 3
-    assert any("model=densefusion" in j.overrides for j in robustness)
     comparison = expand(load_sweep("comparison"), "cpu")
     assert {j.row for j in comparison} == {"DTTDNet (M8P4 + GFF)", "DenseFusion"}
+    noisy = expand(load_sweep("comparison_noise"), "cpu")
+    assert {dict(j.params)["data.synthetic.lidar.strength"] for j in noisy} == {
+        dict(j.params)["data.synthetic.lidar.strength"] for j in robustness
+    }
 
 
 def test_expansion_order_params_and_replace():
     spec = load_sweep("robustness_noise")
     jobs = expand(spec, "tiny", replace=["seed=0", "data.synthetic.lidar.strength=0.1,1.0"])
-    assert len(jobs) == len(spec.rows) * 2 and len(spec.rows) == 4  # DTTDNet x 3, DenseFusion
+    assert len(jobs) == 3 * 2
     first = jobs[0]
     assert first.row == "M8P4 + GFF" and first.seed == "0"
     assert first.params == (("data.synthetic.lidar.strength", "0.1"),)

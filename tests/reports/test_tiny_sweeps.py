@@ -58,14 +58,14 @@ def test_rerun_reuses_finished_jobs_and_tables_rebuild_without_training(
 
 @pytest.mark.slow
 def test_every_sweep_runs_at_tiny_scale_with_shared_jobs_run_once(tmp_path):
-    """Every sweep, one seed, two noise strengths: 13 distinct jobs serve 18 table cells (the
-    comparison's DTTDNet row is the GFF table's M8P4 + GFF job)."""
+    """Every sweep, one seed, two noise strengths: 13 distinct jobs serve 22 table cells (the
+    comparison tables' DTTDNet rows are the GFF and robustness tables' M8P4 + GFF jobs)."""
     reports = tmp_path / "reports"
     proc = run_reports("run", "--scale", "tiny", "--set", "seed=0",
                        "--set", "data.synthetic.lidar.strength=0.1,1.0",
                        "--root", str(tmp_path / "sweeps"), "--reports", str(reports),
                        "--data-dir", str(tmp_path / "data"), "--threads", "1", timeout=1800)  # fmt: skip
-    assert "13 distinct jobs (18 table cells; 3 jobs serve several tables)" in proc.stdout
+    assert "13 distinct jobs (22 table cells; 5 jobs serve several tables)" in proc.stdout
     assert len(list((tmp_path / "sweeps" / "jobs").iterdir())) == 13
     for name in (
         "ablation_gff",

@@ -34,7 +34,8 @@ from dttd.reports.sweep import (
     run_jobs,
 )
 
-DEFAULT_SWEEPS = ("ablation_gff", "ablation_cdl", "ablation_fusion", "robustness_noise")
+#: Every sweep file (``make ablation`` runs them all), in a stable order.
+DEFAULT_SWEEPS = tuple(sorted(p.stem for p in SWEEPS_DIR.glob("*.yaml")))
 
 
 def _parser() -> argparse.ArgumentParser:
