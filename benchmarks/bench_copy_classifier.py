@@ -25,16 +25,16 @@ from dttd.models import DTTDNet
 from dttd.models.heads import TextureCopyClassifier
 from dttd.utils.hardware import describe_cpu
 
-B, N, K, CLASSES, D_RGB, CROP = 32, 128, 72, 18, 32, 48
-#: conf/experiment/cpu.yaml's model widths (m2p1).
-CPU_NET = dict(
-    modality_layers=2, pointwise_layers=1, rgb_base_width=8, psp_channels=64,
-    up_channels=(32, 32, 32), d_rgb=D_RGB, point_widths=(16, 32), point_global_width=128,
-    point_code_dim=32, decoder_widths=(64, 128), modality_d_model=32, modality_heads=2,
-    modality_ffn=64, pointwise_d_model=64, pointwise_heads=4, pointwise_ffn=64,
-    head_widths=(64, 32, 32), attention_dropout=0.0, dropout=0.0, rgb_dropout=(0.0, 0.0, 0.0),
-    rotation_repr="6d", center_points=True, symmetry_copies=K,
-)  # fmt: skip
+B, N, CLASSES, CROP = 32, 128, 18, 48
+
+
+def _cpu_network() -> DTTDNet:
+    """The CPU preset's network (m2p1, symmetry head, pooled classifier), built from the configs."""
+    from bench_models import _build
+
+    net = _build("cpu", ["model=m2p1"])[2]
+    assert isinstance(net, DTTDNet)
+    return net
 
 
 def run(quick: bool = False) -> list[Row]:
@@ -44,7 +44,8 @@ def run(quick: bool = False) -> list[Row]:
     rgb = torch.randn(B, 3, CROP, CROP)
     points = torch.randn(B, N, 3) * 0.03 + torch.tensor([0.0, 0.0, 0.8])
     choose = torch.randint(0, CROP * CROP, (B, N))
-    net = DTTDNet(CLASSES, num_points=N, **CPU_NET)
+    net = _cpu_network()
+    K, D_RGB = net.symmetry_copies, net.rgb.out_channels
 
     def network_step():
         out = net(rgb, points, choose, obj)

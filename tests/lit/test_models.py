@@ -22,6 +22,7 @@ def test_there_is_another_model():
     assert "densefusion" in OTHER_MODELS
 
 
+@pytest.mark.slow  # tests/models/test_contract.py builds, runs and trains every model quickly
 @pytest.mark.parametrize("model", OTHER_MODELS)
 def test_train_resume_evaluate_and_predict(model, tiny_cfg, tiny_data_dir, tmp_path):
     run = train(tiny_cfg(f"model={model}", output_dir=tmp_path / "run"))

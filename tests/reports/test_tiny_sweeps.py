@@ -76,7 +76,10 @@ def test_every_sweep_runs_at_tiny_scale_with_shared_jobs_run_once(tmp_path):
     ):
         rows = list(csv.DictReader(open(reports / f"{name}.csv")))
         assert rows and all(r["state"] == "done" for r in rows), name
-    for name in ("shadow_add_vs_depth_add", "robustness_add_auc_vs_depth_add",
+    for name in ("robustness_noise_shadow_add_vs_depth_add",
+                 "robustness_noise_add_auc_vs_depth_add",
+                 "comparison_noise_shadow_add_vs_depth_add",
+                 "comparison_noise_add_auc_vs_depth_add",
                  "ablation_fusion_accuracy_curves", "ablation_cdl_accuracy_curves"):  # fmt: skip
         assert (reports / "figures" / f"{name}.png").is_file(), name
     assert not (reports / "robustness_noise_per_object.md").exists()

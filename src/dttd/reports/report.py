@@ -121,8 +121,9 @@ def _robustness_figures(report: Report, table: Table) -> None:
             raise ValueError("no finished job")
         return robustness_plot(points)
 
-    _figure(report, "shadow_add_vs_depth_add", shadow)
-    _figure(report, "robustness_add_auc_vs_depth_add", summary)
+    # Named by the table: several sweeps over the noise strength each get their own figures.
+    _figure(report, f"{table.name}_shadow_add_vs_depth_add", shadow)
+    _figure(report, f"{table.name}_add_auc_vs_depth_add", summary)
 
 
 def _gff_job(tables: Sequence[Table]) -> JobResult | None:
