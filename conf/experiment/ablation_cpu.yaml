@@ -2,11 +2,11 @@
 # Sweep preset for `make ablation` on a 2-core CPU: the CPU preset's widths (experiment=cpu) on a
 # smaller synthetic dataset (400 training frames, ~1.7k instances), 64 points, 48-px crops, batch
 # 24 and 3 epochs (~215 optimiser steps: the main job's validation ADD reaches most of its gain in
-# its first 215 steps), fp32, so one ablation job trains and tests in about two minutes and the
-# four paper-table sweeps (34 distinct jobs with 2 seeds) fit in 90 minutes. Its figures show
-# trends at smoke scale, not the paper's numbers.
-# fp32, like the CPU preset: on CPUs without bf16 units (AVX512-BF16/AMX) autocast to bf16 made a
-# training step of this model 3-5x slower (measured on the development machine).
+# its first 215 steps), fp32, so that every sweep of sweeps/ runs on 2 cores within the budget
+# the README states (`python -m dttd.reports estimate` gives the current estimate). Its figures
+# show trends at smoke scale, not the paper's numbers.
+# fp32, like the CPU preset: on CPUs without bf16 units (AVX512-BF16/AMX) bf16 autocast is several
+# times slower than fp32 (benchmarks/bench_model.py measures bf16 where it is native).
 # The sweeps were measured on `data=synthetic` (the broader scene mix), not the main job's
 # tabletop scenes: this keeps their job keys, so `make ablation` reuses the finished jobs.
 defaults:
