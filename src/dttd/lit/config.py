@@ -7,8 +7,10 @@ unknown key or a wrong type while composing, with the offending key in the messa
 :func:`validate_config` runs before any work starts and also catches what Hydra lets through:
 keys appended with ``+`` and keys that the instantiated class does not accept. Every
 ``_target_`` node (the model, the data module, the trainer, loggers, callbacks) is checked
-against its target's signature, so ``model`` needs no schema of its own: any network class is
-validated by its constructor (``model.modality_layer=3`` -> "did you mean 'modality_layers'").
+against its target's signature. A model's schema is derived from its network's constructor
+(:func:`model_schema`, ``model/<Class>_schema``), so no network's defaults are written twice and
+any network class is validated the same way (``model.modality_layer=3`` -> "did you mean
+'modality_layers'").
 
 ``gff`` is deliberately *not* declared anywhere (docs/REFERENCE.md section 4): it is absent unless the user
 appends it (``+gff=true``, ``++gff=true``, ``+gff=false``) and ``model.gff`` reads it with
@@ -17,7 +19,6 @@ appends it (``+gff=true``, ``++gff=true``, ``+gff=false``) and ``model.gff`` rea
 
 from __future__ import annotations
 
-import collections.abc
 import dataclasses
 import difflib
 import importlib
@@ -185,7 +186,7 @@ def _schema_type(annotation: Any) -> Any:
     if origin is typing.Literal:
         kinds = {type(a) for a in args}
         return kinds.pop() if len(kinds) == 1 else Any
-    if origin in (list, tuple, Sequence, collections.abc.Sequence) and args:
+    if origin in (list, tuple, Sequence) and args:
         inner = _schema_type(args[0])
         return list[inner] if inner in (int, float, bool, str) else Any  # type: ignore[valid-type]
     return Any
