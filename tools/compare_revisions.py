@@ -4,8 +4,9 @@ For each revision (a temporary ``git worktree``; its own ``src/`` is put first o
 so the installed package of the checkout does not leak in):
 
 1. ``--configs``: the ``data`` node of ``train`` composed for every experiment preset x data
-   choice (with ``data.root`` set, so the real sources compose without their environment),
-   compared key by key;
+   choice (with ``data.root`` set, so the real sources compose without their environment), and
+   the resolved ``model`` node for every preset x DTTDNet variant setting (m2p1, m8p4, m8p4+GFF,
+   m2p1 with cdl=none), compared key by key;
 2. ``--run``: ``src/train.py experiment=tiny logger=none seed=S`` on one shared generated data
    directory, and the pooled test figures of the two runs compared (deterministic on CPU:
    identical figures mean identical training).
@@ -33,12 +34,16 @@ import json, sys
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 import dttd.lit.config  # registers the schemas
+MODELS = ("model=m2p1", "model=m8p4", "model=m8p4 +gff=true", "model=m2p1 cdl=none")
 out = {}
 with initialize_config_dir(config_dir=sys.argv[1], version_base="1.3"):
     for exp in sys.argv[2].split(","):
         for data in sys.argv[3].split(","):
             cfg = compose("train", overrides=[f"experiment={exp}", f"data={data}", "data.root=/x"])
             out[f"{exp}/{data}"] = OmegaConf.to_container(cfg.data, resolve=False)
+        for extra in MODELS:
+            cfg = compose("train", overrides=[f"experiment={exp}", *extra.split()])
+            out[f"model {exp}/{extra}"] = OmegaConf.to_container(cfg.model, resolve=True)
 print(json.dumps(out))
 """
 
@@ -86,7 +91,11 @@ def main() -> int:
         if args.configs:
             a, b = composed(trees["old"]), composed(trees["new"])
             differ = [k for k in a if a[k] != b.get(k)]
-            print(f"composed data configs: {len(a)} compared, {len(differ)} differ {differ}")
+            print(f"composed data and model configs: {len(a)} compared, {len(differ)} differ")
+            for k in differ:
+                old, new = a[k], b.get(k) or {}
+                keys = sorted(x for x in set(old) | set(new) if old.get(x) != new.get(x))
+                print(f"  {k}: {[(x, old.get(x), new.get(x)) for x in keys]}")
             same &= not differ
         if args.run:
             data = work / "data"
