@@ -27,8 +27,9 @@ def _count(module: torch.nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
-def _module(model: str, tmp_path, extra=()) -> tuple[DTTDLitModule, object]:
-    cfg = compose_config([f"model={model}", "experiment=tiny", *extra], tmp_path)
+def _module(model: str, tmp_path, extra=(), config_dir=CONF) -> tuple[DTTDLitModule, object]:
+    cfg = compose_config([f"model={model}", "experiment=tiny", *extra], tmp_path,
+                         config_dir=config_dir)  # fmt: skip
     resolved = OmegaConf.to_container(cfg, resolve=True)
     module = DTTDLitModule(
         net=full_model_config(resolved["model"]),
@@ -162,11 +163,9 @@ def test_the_readme_example_model_trains(tmp_path, monkeypatch):
     conf = tmp_path / "conf"
     shutil.copytree(CONF, conf)
     (conf / "model" / "point_mlp.yaml").write_text(yaml)
-    cfg = compose_config(["model=point_mlp", "experiment=tiny"], tmp_path, config_dir=conf)
+    lit, cfg = _module("point_mlp", tmp_path, config_dir=conf)
     resolved = OmegaConf.to_container(cfg, resolve=True)
     assert resolved["cdl"]["reference"] == "none"
-    lit = DTTDLitModule(net=full_model_config(resolved["model"]), cdl=resolved["cdl"],
-                        loss=resolved["loss"], optim=resolved["optim"], num_classes=5)  # fmt: skip
     batch = make_batch(B=2, S=32, N=cfg.data.num_points, num_classes=5)
     out = lit(batch)
     lit.loss_fn(out, batch, torch.zeros(2, dtype=torch.bool))["loss"].backward()

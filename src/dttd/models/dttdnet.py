@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from dttd.geometry import matrix_to_quaternion
-from dttd.models.contract import select_pose
+from dttd.models.contract import full_model_config, select_pose
 from dttd.models.fusion import ModalityFusion, PointwiseFusion
 from dttd.models.gff import GlobalFilter
 from dttd.models.heads import (
@@ -297,5 +297,6 @@ class DTTDNet(SymmetryCopies, nn.Module):
     @classmethod
     def config_label(cls, model_cfg) -> str:
         """``mXpY`` (+``+GFF``) of a DTTDNet model config."""
-        gff = "+GFF" if model_cfg.get("gff") else ""
-        return f"m{model_cfg.get('modality_layers', 8)}p{model_cfg.get('pointwise_layers', 4)}{gff}"
+        full = full_model_config(model_cfg)  # the constructor's defaults for what is left out
+        gff = "+GFF" if full["gff"] else ""
+        return f"m{full['modality_layers']}p{full['pointwise_layers']}{gff}"
