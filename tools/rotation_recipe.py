@@ -56,6 +56,7 @@ VARIANTS: dict[str, list[str]] = {
     "levers+sym_loss": PAPER + LEVERS + ["loss.symmetry_warmup_epochs=8"],
     "recipe+sym_weight0.3": ["loss.symmetry_weight=0.3"],
     "recipe+texture_copy": ["model.copy_classifier=texture"],
+    "recipe-head_context": ["model.head_context=false"],
     "recipe": [],
 }
 

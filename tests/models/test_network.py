@@ -56,10 +56,12 @@ def test_translation_is_point_plus_offset(tiny, make_batch):
         torch.testing.assert_close(_forward(net, b)["trans"], b["points"])
 
 
-def test_batch_elements_are_independent_in_eval(tiny, make_batch):
+@pytest.mark.parametrize("head_context", [False, True])
+def test_batch_elements_are_independent_in_eval(head_context, tiny, make_batch):
     net = DTTDNet(
-        NUM_CLASSES, num_points=48, modality_layers=2, pointwise_layers=2, gff=True, **tiny
-    ).eval()
+        NUM_CLASSES, num_points=48, modality_layers=2, pointwise_layers=2, gff=True,
+        head_context=head_context, **tiny,
+    ).eval()  # fmt: skip
     b = make_batch(B=4)
     b["obj_id"] = torch.tensor([3, 0, 4, 1])  # mixed classes
     with torch.no_grad():
@@ -69,6 +71,22 @@ def test_batch_elements_are_independent_in_eval(tiny, make_batch):
             alone = _forward(net, single)
             for k in ("quat", "trans", "conf", "recon"):
                 torch.testing.assert_close(alone[k][0], full[k][i], atol=1e-5, rtol=1e-4)
+
+
+def test_head_context_gives_every_point_its_instances_pooled_features(tiny, make_batch):
+    net = DTTDNet(
+        NUM_CLASSES, num_points=48, modality_layers=1, pointwise_layers=1, head_context=True, **tiny
+    ).eval()
+    seen = {}
+    net.heads.register_forward_pre_hook(lambda m, args: seen.update(x=args[0]))
+    b = make_batch(B=3)
+    with torch.no_grad():
+        _forward(net, b)
+    own, mean, peak = seen["x"].chunk(3, dim=-1)  # (B, N, F) each
+    assert own.shape[-1] == 2 * 16 + 32  # the modality (2 x d_model) and point-wise widths
+    torch.testing.assert_close(mean, own.mean(1, keepdim=True).expand_as(own))
+    torch.testing.assert_close(peak, own.amax(1, keepdim=True).expand_as(own))
+    assert not torch.allclose(mean[0], mean[1])  # each instance its own context
 
 
 def test_class_selection_uses_each_instances_class(tiny, make_batch):

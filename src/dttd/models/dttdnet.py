@@ -57,6 +57,10 @@ class DTTDNet(SymmetryCopies, nn.Module):
         materialising every (L, L) map plus a Bernoulli mask, about 10x slower at the CPU
         preset's sizes; the CPU preset therefore sets it to 0 (residual/FFN dropout stays).
     head_widths: hidden widths of the three heads (640, 256, 128).
+    head_context: the pose heads also see the fused features pooled over the instance's points
+        (mean and max, as DenseFusion's per-point features carry its global feature). Off in
+        the paper. At CPU widths the per-point features alone did not carry a box's yaw to
+        the rotation head although their pooled form does (``tools/probe_head_input.py``).
     rotation_repr: ``"quat"`` (the paper's quaternion) or ``"6d"`` (the continuous 6D form;
         the output then also has ``rot``).
     center_points: feed the geometry branch the points minus their per-axis median (the
@@ -121,6 +125,7 @@ class DTTDNet(SymmetryCopies, nn.Module):
         attention_dropout: float | None = None,
         gff_dropout: float = 0.0,
         head_widths: Sequence[int] = (640, 256, 128),
+        head_context: bool = False,
         rotation_repr: str = "quat",
         center_points: bool = False,
         decoder_init_scale: float = 1.0,
@@ -184,7 +189,9 @@ class DTTDNet(SymmetryCopies, nn.Module):
                 attention_dropout,
             )
             head_in += pointwise_d_model
-        self.heads = PoseHeads(head_in, num_classes, head_widths, rotation_repr)
+        self.head_context = bool(head_context)
+        pose_in = 3 * head_in if self.head_context else head_in
+        self.heads = PoseHeads(pose_in, num_classes, head_widths, rotation_repr)
         self.coordinate_head = (
             ClassHead(head_in, num_classes, 3, head_widths) if coordinate_head else None
         )
@@ -262,7 +269,11 @@ class DTTDNet(SymmetryCopies, nn.Module):
             glob, attention["pointwise"] = self.pointwise_fusion(tokens, return_attention)
             fused.append(glob)
         features = torch.cat(fused, dim=-1)
-        rotation, offset, conf = self.heads(features, obj_id)
+        head_input = features
+        if self.head_context:
+            context = (features.mean(1, keepdim=True), features.amax(1, keepdim=True))
+            head_input = torch.cat([features, *(c.expand_as(features) for c in context)], dim=-1)
+        rotation, offset, conf = self.heads(head_input, obj_id)
         if rotation.ndim == 4:  # a matrix head: keep the matrices, quaternions for the contract
             out = {"quat": matrix_to_quaternion(rotation.detach()), "rot": rotation}
         else:

@@ -26,3 +26,4 @@ rotation_repr: 6d          # continuous 6D rotation instead of the quaternion
 center_points: true        # the geometry branch sees the points minus their median
 decoder_init_scale: 0.03   # the reconstruction starts object-sized: no Chamfer-dominated start
 symmetry_copies: 72        # symmetry head: pose up to the shape symmetries + which copy
+head_context: true         # the pose heads also see the pooled features (a box's yaw is global)
