@@ -111,6 +111,67 @@ def test_the_copies_travel_with_the_weights():
     assert torch.equal(other.symmetry_valid, net.symmetry_valid)
 
 
+MARKER = Symmetries(
+    discrete=([[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0], [0, 0, 0, 1]],),
+    continuous=(ContinuousSymmetry((0.0, 0.0, 1.0)),),
+)  # a thin rod along z: its roll is nearly invisible, its flip (which end is the cap) is not
+
+
+def _rod(n=200):
+    g = torch.Generator().manual_seed(1)
+    z = torch.rand(n, generator=g) * 0.14 - 0.07
+    a = torch.rand(n, generator=g) * 2 * math.pi
+    return torch.stack([0.008 * a.cos(), 0.008 * a.sin(), z], dim=1)
+
+
+def test_expected_add_decision_counts_copies_that_agree_together():
+    net = _net(num_classes=1, copies=24).eval()
+    table, counts = _table(MARKER)
+    assert int(counts[0]) == 24
+    rod = _rod()
+    net.set_symmetries(table, counts, model_points={0: rod})
+    cost = net.symmetry_cost[0]
+    torch.testing.assert_close(cost, cost.T)
+    assert float(cost.diagonal().abs().max()) == 0.0
+    T = table[0]
+    flipped = T[:, 2, 2] < 0  # the copies that swap the rod's ends
+    assert float(cost[0, flipped].min()) > 4 * float(cost[0, ~flipped].max())  # 7 cm against 1.6
+    # The classifier is sure of the end, not of the roll: the upright copies share 80 % of the
+    # probability, one flipped copy alone is the most probable.
+    logits = torch.where(flipped, -10.0, math.log(0.8 / int((~flipped).sum())))
+    logits[int(torch.nonzero(flipped)[0])] = math.log(0.2)
+    raw = {"rot": torch.eye(3).expand(1, 4, 3, 3), "trans": torch.zeros(1, 4, 3)}
+    obj = torch.zeros(1, dtype=torch.long)
+    net.copy_decision = "argmax"
+    by_argmax = net._classify_copy(logits[None], raw, obj)["rot"][0, 0]
+    net.copy_decision = "expected_add"
+    by_expected = net._classify_copy(logits[None], raw, obj)["rot"][0, 0]
+    assert float(by_argmax[2, 2]) < 0 < float(by_expected[2, 2])  # only the latter keeps the end
+
+
+def test_a_class_without_points_keeps_the_argmax_and_old_checkpoints_load():
+    net = _net().eval()
+    table, counts = _table(BOX, CAN)
+    net.set_symmetries(table, counts, model_points={0: _rod()})  # class 1 has no points
+    assert float(net.symmetry_cost[1].abs().max()) == 0.0
+    net.copy_decision = "expected_add"
+    logits = torch.randn(2, 24, generator=torch.Generator().manual_seed(2))
+    raw = {"rot": torch.eye(3).expand(2, 4, 3, 3), "trans": torch.zeros(2, 4, 3)}
+    out = net._classify_copy(logits.clone(), raw, torch.tensor([1, 1]))
+    k = logits.argmax(-1)
+    torch.testing.assert_close(out["rot"][:, 0], table[1, k, :3, :3].transpose(-1, -2))
+    state = {k: v for k, v in net.state_dict().items() if k != "symmetry_cost"}
+    other = _net()
+    other.set_symmetries(table, counts, model_points={0: _rod()})
+    other.load_state_dict(state)  # a checkpoint from before the cost table: keeps its own
+    torch.testing.assert_close(other.symmetry_cost, net.symmetry_cost)
+    # Refilling from the net's own buffers (what tools/copy_decision.py does) keeps the copies.
+    before = net.symmetry_table.clone()
+    net.set_symmetries(net.symmetry_table, net.symmetry_valid.sum(1), model_points={1: _rod()})
+    torch.testing.assert_close(net.symmetry_table, before)
+    assert float(net.symmetry_cost[1].abs().max()) > 0.0
+
+
 def test_too_many_copies_is_a_clear_error():
     net = _net(copies=8)
     table, counts = _table(BOX, CAN)  # the can needs 12 (12 steps of its revolution)

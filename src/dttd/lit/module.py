@@ -213,7 +213,12 @@ class DTTDLitModule(pl.LightningModule):
         ):
             # The copies come from the data (a checkpoint's own table is loaded over them).
             assert self.net is not None
-            cast(Any, self.net).set_symmetries(self.shape_symmetry_lut, self.shape_symmetry_counts)
+            points = {
+                int(k): torch.as_tensor(v) for k, v in self._datamodule().eval_model_points.items()
+            }
+            cast(Any, self.net).set_symmetries(
+                self.shape_symmetry_lut, self.shape_symmetry_counts, model_points=points
+            )
 
     def setup(self, stage: str) -> None:
         from dttd.metrics import PoseMetrics

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -215,14 +216,26 @@ class SymmetryCopies:
     ``sym_logits (B, K)`` saying which copy that is. The copies are the ``symmetry_table`` buffer
     ``(num_classes, K, 4, 4)`` (identity first) with ``symmetry_valid (num_classes, K)``, filled
     from the data by :meth:`set_symmetries` and saved with the weights.
+
+    Which copy is reported (``copy_decision``, an attribute of the network, not a config key):
+    ``"argmax"`` (default), the most probable copy; ``"expected_add"``, the copy of least ADD
+    expected under the classifier's softmax, ``argmin_k sum_j p_j cost[k, j]``, with
+    ``symmetry_cost (num_classes, K, K)`` the mean distance (metres) between the object's points
+    under copies k and j (set from the data, saved with the weights; a class without one falls
+    back to the argmax), so that copies which agree on what matters for ADD (a marker's ends,
+    whatever its roll) count together. Measured on the main job's checkpoint it is not better
+    (``tools/copy_decision.py``: ADD AUC 55.46 against 55.93), hence not the default.
     """
 
     symmetry_table: torch.Tensor
     symmetry_valid: torch.Tensor
+    symmetry_cost: torch.Tensor
     symmetry_copies: int
     symmetry_head: nn.Module | None
     num_classes: int
+    copy_decision: str = "argmax"
     register_buffer: Callable[..., None]  # nn.Module's, in the class this is mixed into
+    _register_load_state_dict_pre_hook: Callable[..., Any]
 
     def _init_symmetry_table(self, num_classes: int, copies: int) -> None:
         eye = torch.eye(4).expand(num_classes, copies, 4, 4).clone()
@@ -230,10 +243,25 @@ class SymmetryCopies:
         valid = torch.zeros(num_classes, copies, dtype=torch.bool)
         valid[:, 0] = True
         self.register_buffer("symmetry_valid", valid)
+        self.register_buffer("symmetry_cost", torch.zeros(num_classes, copies, copies))
+        self._register_load_state_dict_pre_hook(self._keep_cost_if_absent)
 
-    def set_symmetries(self, table: torch.Tensor, counts: torch.Tensor) -> None:
+    def _keep_cost_if_absent(self, state_dict, prefix, *args) -> None:
+        """Checkpoints from before ``symmetry_cost`` existed keep the one set from the data."""
+        state_dict.setdefault(prefix + "symmetry_cost", self.symmetry_cost.detach().clone())
+
+    def set_symmetries(
+        self,
+        table: torch.Tensor,
+        counts: torch.Tensor,
+        model_points: Mapping[int, torch.Tensor] | None = None,
+        max_points: int = 500,
+    ) -> None:
         """Fill the symmetry head's copies: ``table (num_classes, K', 4, 4)`` (identity first,
-        padding after ``counts (num_classes,)`` copies) with ``K' <= symmetry_copies``."""
+        padding after ``counts (num_classes,)`` copies) with ``K' <= symmetry_copies``, and from
+        ``model_points`` ``{class: (M, 3) metres}`` (at most ``max_points`` of each, evenly
+        strided) the
+        copies' distance table ``symmetry_cost`` (classes left out: none, argmax)."""
         if self.symmetry_head is None:
             raise RuntimeError("set_symmetries needs a network built with symmetry_copies > 0")
         C, K = table.shape[:2]
@@ -243,16 +271,37 @@ class SymmetryCopies:
                 f"{self.symmetry_copies} copies: raise model.symmetry_copies to {K}"
             )
         with torch.no_grad():
+            table, counts = table.clone(), counts.clone()  # they may be this net's own buffers
             self.symmetry_table.copy_(torch.eye(4).expand_as(self.symmetry_table))
             self.symmetry_table[:, :K] = table.to(self.symmetry_table)
             k = torch.arange(self.symmetry_copies, device=counts.device)
             self.symmetry_valid.copy_(k[None] < counts[:, None].clamp_min(1))
+            self.symmetry_cost.zero_()
+            for c, pts in (model_points or {}).items():
+                if not 0 <= int(c) < C:
+                    continue
+                pts = torch.as_tensor(pts)
+                pts = pts[:: -(-len(pts) // max_points)].to(self.symmetry_table)  # (M, 3)
+                T = self.symmetry_table[int(c)]  # (K, 4, 4)
+                moved = pts @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]  # (K, M, 3)
+                cost = (moved[:, None] - moved[None]).norm(dim=-1).mean(-1)  # (K, K)
+                self.symmetry_cost[int(c)] = cost
 
     def _classify_copy(self, logits: torch.Tensor, out: dict, obj_id: torch.Tensor) -> dict:
         """The raw pose ``(R, t)`` matches the ground truth's copy ``(R_gt S_R, t_gt + R_gt S_t)``
         of the classified ``S``, so the ground truth is ``(R S_R^T, t - R S_R^T S_t)``."""
-        logits = logits.masked_fill(~self.symmetry_valid[obj_id], -1e4)  # (B, K)
+        valid = self.symmetry_valid[obj_id]
+        logits = logits.masked_fill(~valid, -1e4)  # (B, K)
         k = logits.argmax(dim=-1)  # (B,)
+        if self.copy_decision == "expected_add":
+            cost = self.symmetry_cost[obj_id].to(logits.dtype)  # (B, K, K)
+            expected = torch.einsum("bj,bkj->bk", logits.detach().softmax(-1), cost)
+            least = expected.masked_fill(~valid, torch.inf).argmin(dim=-1)
+            k = torch.where(cost.flatten(1).amax(1) > 0, least, k)
+        elif self.copy_decision != "argmax":
+            raise ValueError(
+                f"copy_decision must be expected_add or argmax, got {self.copy_decision!r}"
+            )
         S = self.symmetry_table[obj_id, k][:, None]  # (B, 1, 4, 4), the same for every point
         R_raw, t_raw = out["rot"], out["trans"]
         R = R_raw @ S[..., :3, :3].transpose(-1, -2).to(R_raw.dtype)
