@@ -44,6 +44,7 @@ optim:
   decay_margin: 0.033       # metres, mean validation ADD(S)
   decay_factor: 0.3
   decay_margin_factor: 0.8
+  cosine_over: steps        # steps | budget: also end the cosine when trainer.max_time runs out
 
 extras:
   print_config: true

@@ -36,6 +36,9 @@ optim:
   # fired after 2-3 epochs on this data and then all but stopped learning: off (a margin no run
   # reaches); the cosine schedule decays the rate instead.
   decay_margin: 1.0e-6
+  # The 13-minute limit stops the run before its 8 epochs on a slow or busy machine: run the
+  # cosine over the time budget too, so the run ends annealed wherever the limit falls.
+  cosine_over: budget
 
 trainer:
   max_epochs: 8

@@ -254,14 +254,28 @@ def test_the_cpu_recipe_trains_and_its_checkpoint_evaluates_the_same(tiny_cfg, t
     symmetries) on tiny data: the head's copies come from the data, travel in the checkpoint, and
     a re-test from it gives the run's own figures."""
     recipe = ("model.rotation_repr=6d", "model.center_points=true", "model.symmetry_copies=72",
-              "model.decoder_init_scale=0.03", "loss.symmetry_target=canonical")  # fmt: skip
+              "model.decoder_init_scale=0.03", "model.head_context=true",
+              "loss.symmetry_target=canonical")  # fmt: skip
     run = train(tiny_cfg(*recipe, "trainer.max_epochs=1", output_dir=tmp_path / "run"))
     assert "train/loss_symmetry_epoch" in run["metrics"]
     state = torch.load(run["best_ckpt"], map_location="cpu", weights_only=True)["state_dict"]
     counts = state["net.symmetry_valid"].sum(-1)
     assert counts.max() > 1  # the tiny objects' shape symmetries reached the head
+    assert state["net.symmetry_cost"].max() > 0  # and their distances between copies
     ev = evaluate(
         tiny_cfg(f"ckpt_path={run['best_ckpt']}", name="eval", output_dir=tmp_path / "ev")
     )
     for key in ("test/add_auc", "test/rot_err_sym_median", "test/mssd_ar"):
         assert ev["metrics"][key] == pytest.approx(run["metrics"][key]), key
+
+
+def test_a_time_limited_run_with_the_budget_cosine_ends_annealed(tiny_cfg, tmp_path):
+    """``optim.cosine_over=budget``: a run stopped by ``trainer.max_time`` long before its
+    epochs ends at the minimum learning rate, not wherever its step schedule was."""
+    run = train(tiny_cfg("trainer.max_epochs=1000", "trainer.max_time=00:00:00:08",
+                         "optim.cosine_over=budget", "optim.lr=1e-3", "optim.min_lr=1e-5",
+                         output_dir=tmp_path / "run"))  # fmt: skip
+    ckpt = torch.load(run["last_ckpt"], map_location="cpu", weights_only=True)
+    assert ckpt["epoch"] < 900  # the time limit stopped it
+    lr = ckpt["optimizer_states"][0]["param_groups"][0]["lr"]
+    assert lr < 1e-4, lr  # the step schedule would still be near 1e-3 here

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import itertools
 import math
 from pathlib import Path
@@ -53,6 +54,31 @@ def test_decay_scales_lr_and_min_lr_and_survives_state_dict():
     fresh.load_state_dict(sched.state_dict())
     assert fresh.scale == pytest.approx(0.3) and fresh.last_epoch == sched.last_epoch
     assert fresh.current() == pytest.approx(sched.current())
+
+
+def test_a_time_budget_ends_the_cosine_when_it_runs_out_first():
+    clock = {"used": 0.0}
+    sched = WarmupCosineLR(_optimizer(), max_lr=1.0, min_lr=0.1, warmup_steps=2, total_steps=102,
+                           progress=lambda: clock["used"])  # fmt: skip
+    _run(sched, 2)
+    assert sched.current() == pytest.approx(1.0)  # warm-up done, neither budget used
+    _run(sched, 10)  # 10 % of the steps
+    clock["used"] = 0.5  # but half the time
+    assert sched.current() == pytest.approx(0.1 + 0.45 * (1 + math.cos(math.pi * 0.5)))
+    clock["used"] = 0.05  # the steps lead: they set the curve
+    assert sched.current() == pytest.approx(0.1 + 0.45 * (1 + math.cos(math.pi * 0.1)))
+    clock["used"] = 1.3  # past the limit (the last steps of a run): the minimum, no further
+    assert sched.current() == pytest.approx(0.1)
+    # The clock is not state: a checkpoint holds no callable, and a resumed run keeps its own.
+    state = sched.state_dict()
+    assert "progress" not in state
+    torch.save(state, buf := io.BytesIO())
+    buf.seek(0)
+    resumed = WarmupCosineLR(_optimizer(), max_lr=1.0, min_lr=0.1, warmup_steps=2,
+                             total_steps=102, progress=lambda: 0.5)  # fmt: skip
+    resumed.load_state_dict(torch.load(buf, weights_only=True))
+    assert resumed.last_epoch == sched.last_epoch
+    assert resumed.current() == pytest.approx(0.1 + 0.45 * (1 + math.cos(math.pi * 0.5)))
 
 
 def test_schedule_rejects_bad_bounds():

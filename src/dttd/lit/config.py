@@ -101,6 +101,9 @@ class OptimConfig:
     decay_margin: float = 0.033  # metres: decay once mean validation ADD(S) falls below it
     decay_factor: float = 0.3  # multiplies lr, min lr and w
     decay_margin_factor: float = 0.8  # shrinks the margin after each decay
+    # The cosine's clock: "steps" (the paper's), or "budget": whichever of the step budget and
+    # trainer.max_time ends first (a time-limited run then ends annealed).
+    cosine_over: str = "steps"
 
 
 @dataclass

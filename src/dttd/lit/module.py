@@ -560,11 +560,31 @@ class DTTDLitModule(pl.LightningModule):
             min_lr=float(o["min_lr"]),
             warmup_steps=min(warmup, max(0, int(total) - 1)),
             total_steps=max(1, int(total)),
+            progress=self._time_budget_progress(str(o.get("cosine_over", "steps"))),
         )
         return {
             "optimizer": optimizer,
             "lr_scheduler": {"scheduler": scheduler, "interval": "step", "frequency": 1},
         }
+
+    def _time_budget_progress(self, cosine_over: str):
+        """``optim.cosine_over``: ``steps`` (the paper's schedule) -> None; ``budget`` -> the
+        used fraction of ``trainer.max_time`` (Lightning's Timer, which resumes with the run),
+        or None when the run has no time limit."""
+        from lightning.pytorch.callbacks import Timer
+
+        if cosine_over not in ("steps", "budget"):
+            raise ValueError(f"optim.cosine_over must be steps or budget, got {cosine_over!r}")
+        timers = [c for c in self.trainer.callbacks if isinstance(c, Timer)]  # type: ignore[attr-defined]
+        if cosine_over == "steps" or not timers or timers[0].time_remaining() is None:
+            return None
+        timer = timers[0]
+
+        def used() -> float:
+            elapsed, left = timer.time_elapsed(), timer.time_remaining() or 0.0
+            return elapsed / max(elapsed + left, 1e-9)
+
+        return used
 
     # ---------------------------------------------------------------- checkpoint state
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:

@@ -5,11 +5,19 @@
 ``total_steps``. The DenseFusion-style decay multiplies *both* ``max_lr`` and ``min_lr`` by a
 factor, i.e. multiplies ``scale``; ``scale`` lives in the scheduler's ``state_dict`` (as do the step
 counter and the bounds), so resuming from a checkpoint continues the exact same curve.
+
+With a ``progress`` callable (``optim.cosine_over=budget``) the cosine runs over whichever of
+the step budget and the time budget (``trainer.max_time``) ends first: its position is
+``max(step progress, progress())``, with ``progress()`` the used fraction of the time budget.
+A run stopped by its time limit then ends annealed instead of wherever its step schedule was
+(and is no longer reproducible step for step: the curve depends on the machine's speed).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 from torch import Tensor
 from torch.optim import Optimizer
@@ -19,13 +27,20 @@ __all__ = ["WarmupCosineLR", "warmup_cosine"]
 
 
 def warmup_cosine(
-    step: int, *, max_lr: float, min_lr: float, warmup_steps: int, total_steps: int
+    step: int,
+    *,
+    max_lr: float,
+    min_lr: float,
+    warmup_steps: int,
+    total_steps: int,
+    time_progress: float = 0.0,
 ) -> float:
-    """The learning rate at optimiser step ``step`` (0-based), before any decay."""
+    """The learning rate at optimiser step ``step`` (0-based), before any decay; past the
+    warm-up the cosine is at ``max(step progress, time_progress)`` (both in 0..1)."""
     if warmup_steps > 0 and step < warmup_steps:
         return max_lr * step / warmup_steps
     span = max(1, total_steps - warmup_steps)
-    progress = min(1.0, (step - warmup_steps) / span)
+    progress = min(1.0, max((step - warmup_steps) / span, time_progress))
     return min_lr + 0.5 * (max_lr - min_lr) * (1.0 + math.cos(math.pi * progress))
 
 
@@ -40,6 +55,7 @@ class WarmupCosineLR(LRScheduler):
         min_lr: float,
         warmup_steps: int,
         total_steps: int,
+        progress: Callable[[], float] | None = None,
         last_epoch: int = -1,
     ) -> None:
         if not 0 <= min_lr <= max_lr:
@@ -51,6 +67,7 @@ class WarmupCosineLR(LRScheduler):
         self.warmup_steps = warmup_steps
         self.total_steps = total_steps
         self.scale = 1.0
+        self.progress = progress
         super().__init__(optimizer, last_epoch)
 
     def decay(self, factor: float) -> None:
@@ -66,7 +83,18 @@ class WarmupCosineLR(LRScheduler):
             min_lr=self.min_lr,
             warmup_steps=self.warmup_steps,
             total_steps=self.total_steps,
+            time_progress=min(1.0, max(0.0, float(self.progress()))) if self.progress else 0.0,
         )
+
+    def state_dict(self) -> dict[str, Any]:
+        """The scheduler's state without the ``progress`` callable (it is the run's clock, not
+        state: a resumed run gets its own, and checkpoints stay loadable with weights_only)."""
+        return {k: v for k, v in super().state_dict().items() if k != "progress"}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        progress = self.progress
+        super().load_state_dict(state_dict)
+        self.progress = progress
 
     def get_lr(self) -> list[float | Tensor]:  # LRScheduler's signature (these are floats)
         return [self.current() for _ in self.optimizer.param_groups]
