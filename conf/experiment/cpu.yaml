@@ -36,9 +36,9 @@ optim:
   # fired after 2-3 epochs on this data and then all but stopped learning: off (a margin no run
   # reaches); the cosine schedule decays the rate instead.
   decay_margin: 1.0e-6
-  # The 13-minute limit stops the run before its 8 epochs on a slow or busy machine: run the
-  # cosine over the time budget too, so the run ends annealed wherever the limit falls.
-  cosine_over: budget
+  # Not `cosine_over: budget`: on a slowed machine, annealing within the 13 minutes cost more
+  # than the unfinished step schedule does (README, the recipe's notes).
+  cosine_over: steps
 
 trainer:
   max_epochs: 8
