@@ -60,7 +60,7 @@ class DTTDNet(SymmetryCopies, nn.Module):
     head_context: the pose heads also see the fused features pooled over the instance's points
         (mean and max, as DenseFusion's per-point features carry its global feature). Off in
         the paper. At CPU widths the per-point features alone did not carry a box's yaw to
-        the rotation head although their pooled form does (``tools/probe_head_input.py``).
+        the rotation head although their pooled form does (``tools/probe_rotation_features.py``).
     rotation_repr: ``"quat"`` (the paper's quaternion) or ``"6d"`` (the continuous 6D form;
         the output then also has ``rot``).
     center_points: feed the geometry branch the points minus their per-axis median (the

@@ -260,8 +260,8 @@ class SymmetryCopies:
         """Fill the symmetry head's copies: ``table (num_classes, K', 4, 4)`` (identity first,
         padding after ``counts (num_classes,)`` copies) with ``K' <= symmetry_copies``, and from
         ``model_points`` ``{class: (M, 3) metres}`` (at most ``max_points`` of each, evenly
-        strided) the
-        copies' distance table ``symmetry_cost`` (classes left out: none, argmax)."""
+        strided) the copies' distance table ``symmetry_cost`` (classes left out: none, so the
+        argmax)."""
         if self.symmetry_head is None:
             raise RuntimeError("set_symmetries needs a network built with symmetry_copies > 0")
         C, K = table.shape[:2]
