@@ -213,11 +213,8 @@ class DTTDLitModule(pl.LightningModule):
         ):
             # The copies come from the data (a checkpoint's own table is loaded over them).
             assert self.net is not None
-            points = {
-                int(k): torch.as_tensor(v) for k, v in self._datamodule().eval_model_points.items()
-            }
             cast(Any, self.net).set_symmetries(
-                self.shape_symmetry_lut, self.shape_symmetry_counts, model_points=points
+                self.shape_symmetry_lut, self.shape_symmetry_counts, model_points=self._model_points
             )
 
     def setup(self, stage: str) -> None:
@@ -247,10 +244,11 @@ class DTTDLitModule(pl.LightningModule):
         self.register_buffer("shape_symmetry_counts", counts, persistent=False)
         valid = torch.arange(table.shape[1])[None] < counts[:, None]  # (C, K): not padding
         self.register_buffer("shape_symmetry_valid", valid, persistent=False)
-        model_points = {int(k): torch.as_tensor(v) for k, v in dm.eval_model_points.items()}
+        # The metrics' points, and the symmetry head's distances between copies (configure_model).
+        self._model_points = {int(k): torch.as_tensor(v) for k, v in dm.eval_model_points.items()}
         for name in ("val", "test", "baseline"):
             self._metrics[name] = PoseMetrics(
-                model_points=model_points,
+                model_points=self._model_points,
                 symmetric_classes=symmetric,
                 class_names=self.class_names,
                 object_info=object_info,

@@ -88,13 +88,9 @@ class WarmupCosineLR(LRScheduler):
 
     def state_dict(self) -> dict[str, Any]:
         """The scheduler's state without the ``progress`` callable (it is the run's clock, not
-        state: a resumed run gets its own, and checkpoints stay loadable with weights_only)."""
+        state: a resumed run keeps its own, which ``load_state_dict`` leaves in place, and
+        checkpoints stay loadable with weights_only)."""
         return {k: v for k, v in super().state_dict().items() if k != "progress"}
-
-    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        progress = self.progress
-        super().load_state_dict(state_dict)
-        self.progress = progress
 
     def get_lr(self) -> list[float | Tensor]:  # LRScheduler's signature (these are floats)
         return [self.current() for _ in self.optimizer.param_groups]
