@@ -1,9 +1,10 @@
-"""Cost of the texture copy classifier (``model.copy_classifier=texture``) per training step.
+"""Cost of the field copy classifiers (``model.copy_classifier=texture|appearance``) per step.
 
-The classifier evaluates a per-class appearance field at ``B x K x P`` places (P voting points,
-K = 72 copies at the CPU preset), so its cost grows with P. Rows: forward + backward seconds of
-the classifier alone at the CPU preset's batch (32 instances, 18 classes, colour width 3 + 32)
-for P = 32, 64, 128, against the reference measured in the same run: forward + backward of the
+Each evaluates a per-class appearance field at ``B x K x P`` places (P voting points, K = 72
+copies at the CPU preset), so its cost grows with P. Rows: forward + backward seconds of the
+classifier alone at the CPU preset's batch (32 instances, 18 classes; the texture classifier's
+colour width 3 + 32) for P = 32, 64, 128 (texture) and 32, 48 (appearance, at its shipped field
+width 32 and at 64), against the reference measured in the same run: forward + backward of the
 whole CPU-preset network (m2p1, symmetry head with the shipped pooled classifier) on the same
 batch. ``ratio`` = classifier / network step: the share the classifier adds. Medians over
 repeats; fp32 (bf16 is not what the CPU preset trains in unless the CPU has native bf16, and
@@ -22,7 +23,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import Row, format_table, time_repeated
 from dttd.models import DTTDNet
-from dttd.models.heads import TextureCopyClassifier
+from dttd.models.heads import AppearanceCopyClassifier, TextureCopyClassifier
 from dttd.utils.hardware import describe_cpu
 
 B, N, CLASSES, CROP = 32, 128, 18, 48
@@ -68,6 +69,18 @@ def run(quick: bool = False) -> list[Row]:
         med, iqr, _ = time_repeated(step, repeats)
         rows.append(Row("copy_classifier", f"texture classifier, {voting} voting points", med,
                         iqr, repeats=repeats, ratio=med / ref,
+                        note="ratio = share of a network step"))  # fmt: skip
+    pixels = torch.randn(B, N, 3)
+    for width, voting in ((32, 32), (32, 48), (64, 48)):
+        field = AppearanceCopyClassifier(CLASSES, width=width, points=voting)
+
+        def field_step(field=field):
+            logits, fit = field(pixels, points, R, t, copies, obj)
+            (logits.sum() + fit.sum()).backward()
+
+        med, iqr, _ = time_repeated(field_step, repeats)
+        rows.append(Row("copy_classifier", f"appearance classifier, width {width}, {voting} "
+                        "voting points", med, iqr, repeats=repeats, ratio=med / ref,
                         note="ratio = share of a network step"))  # fmt: skip
     return rows
 

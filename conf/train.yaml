@@ -44,6 +44,7 @@ optim:
   decay_margin: 0.033       # metres, mean validation ADD(S)
   decay_factor: 0.3
   decay_margin_factor: 0.8
+  refine_margin: 0.013      # metres, mean validation ADD(S): a refiner starts training below it
   cosine_over: steps        # steps | budget: also end the cosine when trainer.max_time runs out
 
 extras:

@@ -14,9 +14,7 @@ import argparse
 from pathlib import Path
 
 import torch
-
-from dttd.lit.checkpoint import load_module
-from dttd.lit.run import load_run_config
+from scoring import load_for_scoring, metric_options, print_side_by_side
 
 DECISIONS = ("argmax", "expected_add")
 FIGURES = (("add_auc", "ADD AUC", 2), ("add_lt_2cm", "ADD<2cm %", 1),
@@ -24,31 +22,21 @@ FIGURES = (("add_auc", "ADD AUC", 2), ("add_lt_2cm", "ADD<2cm %", 1),
 
 
 def main() -> None:
-    from hydra.utils import instantiate
-
     from dttd.metrics import PoseMetrics
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("ckpt", type=Path)
     ap.add_argument("--split", choices=("val", "test"), default="test")
     args = ap.parse_args()
-    cfg = load_run_config(args.ckpt)
-    if cfg is None:
-        raise SystemExit(f"{args.ckpt}: no run config beside the checkpoint")
-    dm = instantiate(cfg.data, num_workers=0, cache_crops="none", progress=False)
-    dm.prepare_data()
-    dm.setup("test" if args.split == "test" else "fit")
-    module = load_module(args.ckpt).eval()
+    module, dm, loader, _ = load_for_scoring(args.ckpt, args.split)
     net = module.net
     if getattr(net, "symmetry_head", None) is None:
         raise SystemExit(f"{args.ckpt}: the network has no symmetry head (no copy to decide)")
-    points = {int(k): torch.as_tensor(v) for k, v in dm.eval_model_points.items()}
+    options = metric_options(dm)
     if float(net.symmetry_cost.abs().max()) == 0:  # a checkpoint from before the cost table
-        net.set_symmetries(net.symmetry_table, net.symmetry_valid.sum(1), model_points=points)
-    options = dict(model_points=points, class_names=dm.class_names, object_info=dm.object_info,
-                   symmetric_classes=[int(c) for c in dm.symmetric_classes])  # fmt: skip
+        net.set_symmetries(net.symmetry_table, net.symmetry_valid.sum(1),
+                           model_points=options["model_points"])  # fmt: skip
     metrics = {d: PoseMetrics(**options) for d in DECISIONS}
-    loader = dm.test_dataloader() if args.split == "test" else dm.val_dataloader()
     with torch.no_grad():
         for batch in loader:
             for decision in DECISIONS:
@@ -56,15 +44,7 @@ def main() -> None:
                 R, t, _ = net.select_pose(module(batch))
                 metrics[decision].update(R, t, batch["R"], batch["t"], batch["obj_id"])
     results = {d: m.compute() for d, m in metrics.items()}
-    print(f"{args.ckpt} ({args.split} split); each cell: argmax / expected_add\n")
-    print("| instances | " + " | ".join(label for _, label, _ in FIGURES) + " |")
-    print("|---" * (len(FIGURES) + 1) + "|")
-    rows = {"all (pooled)": "all"} | {f"family: {f}": f for f in results["argmax"]["per_family"]}
-    for name, key in rows.items():
-        blocks = [results[d]["all"] if key == "all" else results[d]["per_family"][key]
-                  for d in DECISIONS]  # fmt: skip
-        cells = [" / ".join(f"{b[fig]:.{digits}f}" for b in blocks) for fig, _, digits in FIGURES]
-        print(f"| {name} ({blocks[0]['count']}) | " + " | ".join(cells) + " |")
+    print_side_by_side(results, FIGURES, f"{args.ckpt} ({args.split} split)")
 
 
 if __name__ == "__main__":

@@ -16,7 +16,8 @@ It reports the validation medians of the shape-symmetry-aware rotation error per
 probe's beside the network's own. A probe far better than the network means the features hold
 the rotation and the heads' training fails to read it; a probe near chance means the features
 do not hold it. ``--cov`` adds a probe from the observed points' covariance alone (what
-principal axes give). ``--copy`` probes the symmetry head's classifier instead: a classifier of
+principal axes give); ``--raw`` feeds the probe the features unstandardised, as the network's
+heads get them (is the input's scale what the heads lack?). ``--copy`` probes the symmetry head's classifier instead: a classifier of
 the same structure trained on its frozen input (the pooled colour and point features) for the
 canonical copy, its accuracy per family beside the network's (is the print in the features?).
 
@@ -80,8 +81,9 @@ def fit_probe(train, val, key, target, args, num_classes, head_widths):
     from dttd.models.heads import ClassHead, rotation_from_6d
 
     X, Xv = train[key], val[key]
-    mu, sd = X.mean(0), X.std(0) + 1e-6
-    X, Xv = (X - mu) / sd, (Xv - mu) / sd
+    if not args.raw:
+        mu, sd = X.mean(0), X.std(0) + 1e-6
+        X, Xv = (X - mu) / sd, (Xv - mu) / sd
     torch.manual_seed(0)
     if args.probe == "head":
         head = ClassHead(X.shape[1], num_classes, 6, head_widths)
@@ -162,6 +164,11 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--cov", action="store_true", help="also probe from the point covariance")
     ap.add_argument("--copy", action="store_true", help="probe the copy classifier instead")
+    ap.add_argument(
+        "--raw",
+        action="store_true",
+        help="feed the probe the features as they are (default: standardised)",
+    )
     args = ap.parse_args()
     cfg = load_run_config(args.ckpt)
     dm = instantiate(cfg.data, augment=False, num_workers=0, cache_crops="none", progress=False)

@@ -57,6 +57,9 @@ VARIANTS: dict[str, list[str]] = {
     "recipe+sym_weight0.3": ["loss.symmetry_weight=0.3"],
     "recipe+texture_copy": ["model.copy_classifier=texture"],
     "recipe-head_context": ["model.head_context=false"],
+    "recipe+point_moments": ["model.point_moments=true"],
+    "recipe-head_norm": ["model.head_norm=false"],
+    "recipe-appearance_copy": ["model.copy_classifier=pooled"],
     "recipe": [],
 }
 

@@ -26,6 +26,10 @@ decay:
   factor: ${optim.decay_factor}
   margin_factor: ${optim.decay_margin_factor}
   monitor: val/add_mean
+refine_start:               # DenseFusion's refiner (model.refine_iterations > 0) starts here
+  _target_: dttd.lit.callbacks.RefineStart
+  margin: ${optim.refine_margin}
+  monitor: val/add_mean
 learning_curve:             # <run>/learning_curve.{csv,png}: validation figures against minutes
   _target_: dttd.lit.callbacks.LearningCurve
   dirpath: ${paths.output_dir}

@@ -39,6 +39,9 @@ optim:
   # Not `cosine_over: budget`: on a slowed machine, annealing within the 13 minutes cost more
   # than the unfinished step schedule does (README, the recipe's notes).
   cosine_over: steps
+  # DenseFusion's refiner (model.refine_iterations > 0) starts once the mean validation ADD(S)
+  # is below this: the release's 0.013 m is far below what this scale reaches.
+  refine_margin: 0.05
 
 trainer:
   max_epochs: 8

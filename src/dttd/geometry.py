@@ -18,6 +18,7 @@ __all__ = [
     "backproject_np",
     "is_rotation_np",
     "matrix_to_quaternion",
+    "point_moments",
     "pose_matrix_np",
     "quaternion_to_matrix",
     "random_rotation",
@@ -112,6 +113,26 @@ def transform_points(R: torch.Tensor, t: torch.Tensor, points: torch.Tensor) -> 
         ``(..., M, 3)`` transformed points ``R p + t``.
     """
     return points @ R.transpose(-1, -2) + t.unsqueeze(-2)
+
+
+def point_moments(points: torch.Tensor, clip: float = 2.5) -> torch.Tensor:
+    """Second moments of each point set about its median: ``(B, N, 3)`` metres -> ``(B, 7)``.
+
+    The six upper-triangle entries of the covariance divided by its trace (the shape and
+    orientation of the visible surface, what principal axes give), then the root of the trace in
+    decimetres (its size). Before the covariance each point's offset from the median is shortened
+    to at most ``clip`` times the median offset length, so that a few background points far
+    behind the object (a LiDAR's mixed border pixels) cannot turn the axes.
+    """
+    offset = points - points.median(dim=1, keepdim=True).values  # (B, N, 3)
+    length = offset.norm(dim=-1, keepdim=True)  # (B, N, 1)
+    limit = clip * length.median(dim=1, keepdim=True).values
+    offset = offset * (limit / length.clamp_min(1e-9)).clamp(max=1.0)
+    cov = offset.transpose(1, 2) @ offset / points.shape[1]  # (B, 3, 3), m^2
+    trace = cov.diagonal(dim1=1, dim2=2).sum(-1)  # (B,)
+    iu = torch.triu_indices(3, 3, device=points.device)
+    shape = cov[:, iu[0], iu[1]] / trace.clamp_min(1e-12)[:, None]
+    return torch.cat([shape, 10.0 * trace.sqrt()[:, None]], dim=-1)
 
 
 def random_rotation(

@@ -250,14 +250,17 @@ def test_shape_symmetry_table_pads_with_the_identity():
 
 
 def test_the_cpu_recipe_trains_and_its_checkpoint_evaluates_the_same(tiny_cfg, tmp_path):
-    """The CPU preset's rotation recipe (6D, centred points, symmetry head with the data's shape
-    symmetries) on tiny data: the head's copies come from the data, travel in the checkpoint, and
+    """The CPU preset's rotation recipe (6D, centred points, pooled context, standardised head
+    input, symmetry head with the appearance classifier and the data's shape symmetries) on tiny
+    data: the head's copies come from the data, travel in the checkpoint, and
     a re-test from it gives the run's own figures."""
     recipe = ("model.rotation_repr=6d", "model.center_points=true", "model.symmetry_copies=72",
               "model.decoder_init_scale=0.03", "model.head_context=true",
+              "model.head_norm=true", "model.copy_classifier=appearance",
               "loss.symmetry_target=canonical")  # fmt: skip
     run = train(tiny_cfg(*recipe, "trainer.max_epochs=1", output_dir=tmp_path / "run"))
     assert "train/loss_symmetry_epoch" in run["metrics"]
+    assert "train/loss_appearance_epoch" in run["metrics"]
     state = torch.load(run["best_ckpt"], map_location="cpu", weights_only=True)["state_dict"]
     counts = state["net.symmetry_valid"].sum(-1)
     assert counts.max() > 1  # the tiny objects' shape symmetries reached the head

@@ -170,3 +170,17 @@ def test_the_readme_example_model_trains(tmp_path, monkeypatch):
     out = lit(batch)
     lit.loss_fn(out, batch, torch.zeros(2, dtype=torch.bool))["loss"].backward()
     assert model_label(resolved["model"]) == "PointMLP"
+
+
+def test_a_refining_densefusion_needs_unused_parameters_under_ddp(tmp_path):
+    """The refiner is idle until it starts and the estimator frozen after: DDP must be told."""
+    from types import SimpleNamespace
+
+    from lightning.pytorch.strategies import DDPStrategy
+
+    module, _ = _module("densefusion", tmp_path, ["model.refine_iterations=1"])
+    module._trainer = SimpleNamespace(strategy=DDPStrategy(find_unused_parameters=False))
+    with pytest.raises(ValueError, match="find_unused_parameters=true"):
+        module.on_fit_start()
+    module._trainer = SimpleNamespace(strategy=DDPStrategy(find_unused_parameters=True))
+    module.on_fit_start()

@@ -89,6 +89,44 @@ def test_head_context_gives_every_point_its_instances_pooled_features(tiny, make
     assert not torch.allclose(mean[0], mean[1])  # each instance its own context
 
 
+def test_point_moments_reach_every_point_of_the_heads(tiny, make_batch):
+    from dttd.geometry import point_moments
+
+    net = DTTDNet(
+        NUM_CLASSES, num_points=48, modality_layers=1, pointwise_layers=1, head_context=True,
+        point_moments=True, **tiny,
+    ).eval()  # fmt: skip
+    seen = {}
+    net.heads.register_forward_pre_hook(lambda m, args: seen.update(x=args[0]))
+    b = make_batch(B=3)
+    with torch.no_grad():
+        _forward(net, b)
+    moments = seen["x"][..., -7:]
+    assert seen["x"].shape[-1] == 3 * (2 * 16 + 32) + 7
+    expected = point_moments(b["points"].float())[:, None].expand_as(moments)
+    torch.testing.assert_close(moments, expected)
+
+
+def test_head_norm_standardises_the_heads_input_and_keeps_instances_apart_in_eval(tiny, make_batch):
+    net = DTTDNet(
+        NUM_CLASSES, num_points=48, modality_layers=1, pointwise_layers=1, head_context=True,
+        head_norm=True, **tiny,
+    )  # fmt: skip
+    seen = {}
+    net.heads.register_forward_pre_hook(lambda m, args: seen.update(x=args[0]))
+    b = make_batch(B=4)
+    _forward(net, b)  # training mode: the batch's own statistics
+    x = seen["x"].flatten(0, 1)  # (B N, C)
+    torch.testing.assert_close(x.mean(0), torch.zeros(x.shape[1]), atol=1e-4, rtol=0)
+    var = x.var(0, unbiased=False)  # 1, or 0 for a channel constant over the batch (a dead ReLU)
+    assert (var < 1.01).all() and var.median() > 0.99
+    net.eval()
+    with torch.no_grad():
+        both = _forward(net, b)["quat"]
+        alone = _forward(net, {k: v[:1] for k, v in b.items()})["quat"]
+    torch.testing.assert_close(both[:1], alone)
+
+
 def test_class_selection_uses_each_instances_class(tiny, make_batch):
     net = DTTDNet(NUM_CLASSES, num_points=48, modality_layers=1, pointwise_layers=1, **tiny).eval()
     b = make_batch(B=2)

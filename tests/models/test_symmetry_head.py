@@ -275,3 +275,81 @@ def test_texture_copy_classifier_in_the_network():
     with pytest.raises(ValueError, match="copy_classifier"):
         DTTDNet(2, num_points=16, modality_layers=1, pointwise_layers=1, symmetry_copies=4,
                 copy_classifier="global", **TINY_NET)  # fmt: skip
+
+
+def test_appearance_copy_classifier_learns_the_copy_from_the_colour_fit_alone():
+    """A box coloured by the signs of x y and x z in its object frame (each half turn flips a
+    different pair; no linear field tells them), with a brightness offset per view: fitting the field to the pixels at the ground truth's copy (no cross-entropy at all)
+    is enough for the argmax to tell the copy."""
+    from dttd.models.heads import AppearanceCopyClassifier
+
+    gen = torch.Generator().manual_seed(0)
+    table, _ = _table(BOX)
+    clf = AppearanceCopyClassifier(num_classes=1, width=32, points=48)
+    opt = torch.optim.Adam(clf.parameters(), lr=3e-3)
+
+    def batch(B=64, N=48):
+        x = (torch.rand(B, N, 3, generator=gen) - 0.5) * torch.tensor([0.1, 0.06, 0.03])
+        s = x.sign()
+        colour = torch.stack([s[..., 0] * s[..., 1], s[..., 0] * s[..., 2], 0 * s[..., 0]], -1)
+        colour = colour + 0.5 * torch.randn(B, 1, 3, generator=gen)  # lighting shifts a view
+        R_gt = random_rotation(B, generator=gen)
+        t_gt = torch.randn(B, 3, generator=gen) * 0.1 + torch.tensor([0.0, 0.0, 0.8])
+        points = x @ R_gt.transpose(1, 2) + t_gt[:, None]
+        k = torch.randint(0, 4, (B,), generator=gen)
+        S = table[0, k]
+        R_raw, t_raw = R_gt @ S[:, :3, :3], t_gt + (R_gt @ S[:, :3, 3:]).squeeze(-1)
+        copies = table[0].expand(B, -1, -1, -1)
+        logits, fit = clf(colour, points, R_raw, t_raw, copies, torch.zeros(B, dtype=torch.long))
+        return logits, fit, k
+
+    with torch.no_grad():
+        logits, fit, k = batch(B=256)
+    assert logits.shape == fit.shape == (256, 4)
+    assert (logits.argmax(-1) == k).float().mean() < 0.5  # untrained: no better than a guess
+    for _ in range(200):
+        _, fit, k = batch()
+        loss = fit.gather(1, k[:, None]).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        logits, fit, k = batch(B=256)
+    assert (logits.argmax(-1) == k).float().mean() > 0.9
+    # The fit is least at the true copy once learnt.
+    assert (fit.argmin(-1) == k).float().mean() > 0.6
+
+
+def test_appearance_copy_classifier_in_the_network_and_the_loss():
+    torch.manual_seed(0)
+    net = DTTDNet(2, num_points=16, modality_layers=1, pointwise_layers=1, symmetry_copies=24,
+                  copy_classifier="appearance", **TINY_NET)  # fmt: skip
+    table, counts = _table(BOX, CAN)
+    net.set_symmetries(table, counts)
+    rgb, pts, choose = _inputs()
+    obj = torch.tensor([0, 1])
+    out = net(rgb, pts, choose, obj)
+    assert out["sym_logits"].shape == out["copy_fit"].shape == (2, 24)
+    R_gt = random_rotation(2, generator=torch.Generator().manual_seed(1))
+    mp = 0.03 * torch.randn(2, 20, 3, generator=torch.Generator().manual_seed(2))
+    t_gt = pts.mean(1)
+    batch = {"model_points": mp, "target": mp @ R_gt.transpose(1, 2) + t_gt[:, None],
+             "R": R_gt, "t": t_gt, "points": pts, "obj_id": obj}  # fmt: skip
+    valid = torch.arange(table.shape[1])[None] < counts[:, None]
+    loss = PoseLoss(cdl_reference="none", symmetry_target="canonical", appearance_weight=2.0)
+    parts = loss(out, batch, symmetries=table[obj], symmetry_valid=valid)
+    copy = canonical_symmetric_target(R_gt, t_gt, table[obj], valid)[2]
+    assert torch.allclose(parts["appearance"], out["copy_fit"].gather(1, copy[:, None]).mean())
+    without = PoseLoss(cdl_reference="none", symmetry_target="canonical", appearance_weight=0.0)
+    rest = without(out, batch, symmetries=table[obj], symmetry_valid=valid)["loss"]
+    assert torch.allclose(parts["loss"], rest + 2.0 * parts["appearance"])
+    parts["loss"].backward()
+    # The field learns; the pose it maps with does not (the raw pose is detached there).
+    assert net.symmetry_head.field.out.weight.grad.abs().sum() > 0
+    net.zero_grad()
+    out = net(rgb, pts, choose, obj)
+    out["copy_fit"].sum().backward()
+    assert (
+        net.heads.conv_r.out.weight.grad is None
+        or net.heads.conv_r.out.weight.grad.abs().sum() == 0
+    )

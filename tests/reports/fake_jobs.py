@@ -32,7 +32,7 @@ def block(
 def write_done_job(root: Path, job: Job, figures: dict, per_object: dict | None = None,
                    instances: list[tuple[float, float, float]] | None = None,
                    strength: float = 1.0, preset: str = "ablation_cpu",
-                   baseline: dict | None = None) -> Path:  # fmt: skip
+                   baseline: dict | None = None, source: str = "synthetic") -> Path:  # fmt: skip
     """A finished job: ``figures`` is the pooled block, ``per_object`` name -> block,
     ``instances`` (add, adds, depth_add) rows of per_instance.csv."""
     d = job_dir(root, job.key)
@@ -54,7 +54,7 @@ def write_done_job(root: Path, job: Job, figures: dict, per_object: dict | None 
                 [f"synthetic_test/data/{i:05d}", 0, "mac_cheese_modified", add, adds, add, depth]
             )
     config = {"preset": preset, "preset_description": "test preset", "seed": int(job.seed or 0),
-              "data": {"source": "synthetic", "num_points": 128, "crop_size": 64,
+              "data": {"source": source, "num_points": 128, "crop_size": 64,
                        "synthetic": {"num_train_frames": 240, "num_val_frames": 30,
                                      "num_test_frames": 60, "width": 320, "height": 240,
                                      "lidar": {"strength": strength}}}}  # fmt: skip

@@ -177,6 +177,33 @@ def test_write_table_files(gff_outputs, tmp_path):
          "ablation_gff_per_object.tex", "ablation_gff_per_object.csv"])  # fmt: skip
 
 
+def test_ycb_video_jobs_get_the_ycb_style_table(tmp_path):
+    spec = SweepSpec("comparison", "DTTDNet vs DenseFusion", (RowSpec("DTTDNet"), RowSpec("DF")),
+                     published_table=None)  # fmt: skip
+    objects = {"002_master_chef_can": block(50.0, 90.0, 0, 0), "024_bowl": block(40.0, 80.0, 0, 0)}
+    jobs = [Job("comparison", row, (), seed, (), f"{row}{seed}")
+            for row in ("DTTDNet", "DF") for seed in ("0", "1")]  # fmt: skip
+    for i, job in enumerate(jobs):
+        figures = block(60.0, 85.0 + i, 10.0, 70.0 + i)
+        write_done_job(tmp_path, job, figures, per_object=objects, source="ycb_video")
+    paths = write_table_files(build_table(spec, collect(jobs, tmp_path), tmp_path), tmp_path / "o")
+    names = {p.name for p in paths}
+    assert {"comparison_ycb_video.md", "comparison_ycb_video.csv"} <= names
+    md = (tmp_path / "o" / "comparison_ycb_video.md").read_text()
+    assert "| DTTDNet: ADD-S AUC | DTTDNet: ADD-S < 2 cm (%) | DF: ADD-S AUC |" in md
+    assert "| 024_bowl | 80.00 ± 0.00 | 0.00 ± 0.00 |" in md
+    # pooled: ADD-S AUC 85, 86 for DTTDNet's seeds, ADD-S < 2 cm (the block's 1 cm figure) 70, 71
+    assert "| all (pooled) | 85.50 ± 0.71 | 70.50 ± 0.71 | 87.50 ± 0.71 | 72.50 ± 0.71 |" in md
+    assert "| DTTDNet (published) | 94.19 | 96.14 |" in md
+    assert "| DenseFusion (published) | 91.20 | 95.30 |" in md
+    # Jobs on other data get no such table.
+    other = tmp_path / "synthetic"
+    for job in jobs:
+        write_done_job(other, job, block(60.0, 85.0, 10.0, 70.0))
+    paths = write_table_files(build_table(spec, collect(jobs, other), other), other / "o")
+    assert not any("ycb" in p.name for p in paths)
+
+
 def test_published_rows_are_the_papers():
     assert published_row("cdl", "M8P4+GFF, CDL on CAD model")["add_auc"] == 73.99
     assert published_row("fusion", "m8p4") == PUBLISHED["gff"]["M8P4"]

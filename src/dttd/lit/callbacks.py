@@ -14,7 +14,6 @@ import lightning.pytorch as pl
 import torch
 from lightning.fabric.utilities.cloud_io import get_filesystem
 from lightning.pytorch.plugins.io import TorchCheckpointIO
-from lightning.pytorch.utilities import rank_zero_info
 
 from dttd.lit.schedule import WarmupCosineLR
 from dttd.utils.io import atomic_path, atomic_write_text, remove_temporaries
@@ -23,6 +22,7 @@ __all__ = [
     "AtomicCheckpointIO",
     "DenseFusionDecay",
     "LearningCurve",
+    "RefineStart",
     "TextProgress",
 ]
 
@@ -78,10 +78,12 @@ class DenseFusionDecay(pl.Callback):
         loss_fn = getattr(pl_module, "loss_fn", None)
         if loss_fn is not None and hasattr(loss_fn, "w"):
             loss_fn.w = float(loss_fn.w) * self.factor
-        rank_zero_info(
-            f"[decay] epoch {trainer.current_epoch}: {self.monitor}={value:.4f} m < margin "
-            f"{self.margin:.4f} m -> lr, min lr and w x{self.factor}; margin x{self.margin_factor}"
-        )
+        if trainer.is_global_zero:  # into the run's log file, beside the progress lines
+            logging.getLogger("dttd.progress").info(
+                f"[decay] epoch {trainer.current_epoch}: {self.monitor}={value:.4f} m < margin "
+                f"{self.margin:.4f} m -> lr, min lr and w x{self.factor}; margin "
+                f"x{self.margin_factor}"
+            )
         self.margin *= self.margin_factor
         self.decay_epochs.append(int(trainer.current_epoch))
 
@@ -91,6 +93,43 @@ class DenseFusionDecay(pl.Callback):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.margin = float(state_dict["margin"])
         self.decay_epochs = list(state_dict["decay_epochs"])
+
+
+class RefineStart(pl.Callback):
+    """Start a refining network's refiner once the mean validation ADD(S) is below ``margin``.
+
+    DenseFusion's schedule: the iterative refiner is trained only once the estimator is good
+    (the release: ``refine_margin`` 0.013 m on YCB-Video); from then on the estimator is frozen
+    (:meth:`~dttd.models.DenseFusion.start_refinement`). A network without a refiner (no
+    ``start_refinement``, or ``refine_iterations`` 0) is left alone. Whether refinement has
+    started is saved with the weights (the network's ``refine_active`` buffer), so a resumed
+    run goes on refining.
+    """
+
+    def __init__(self, margin: float = 0.013, monitor: str = "val/add_mean") -> None:
+        if margin <= 0:
+            raise ValueError(f"need a refine margin > 0 (metres), got {margin}")
+        self.margin, self.monitor = float(margin), monitor
+
+    def on_validation_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        net = getattr(pl_module, "net", None)
+        if (
+            net is None
+            or trainer.sanity_checking
+            or self.monitor not in trainer.callback_metrics
+            or getattr(net, "refiner", None) is None
+            or bool(net.refine_active)
+        ):
+            return
+        value = float(trainer.callback_metrics[self.monitor])
+        if value < self.margin:
+            net.start_refinement()
+            message = (
+                f"[refine] epoch {trainer.current_epoch}: {self.monitor}={value:.4f} m < margin "
+                f"{self.margin:.4f} m -> the estimator is frozen and the refiner trains"
+            )
+            if trainer.is_global_zero:  # into the run's log file too, beside the progress lines
+                logging.getLogger("dttd.progress").info(message)
 
 
 class TextProgress(pl.Callback):

@@ -87,6 +87,7 @@ class LossConfig:
     coord_weight: float = 0.0  # auxiliary object-coordinate loss (needs model.coordinate_head)
     symmetry_weight: float = 0.02  # cross-entropy of the symmetry head (model.symmetry_copies)
     symmetry_target: str = "nearest"  # copy the symmetric ADD is measured to: nearest | canonical
+    appearance_weight: float = 1.0  # colour-field fit of model.copy_classifier=appearance
 
 
 @dataclass
@@ -101,6 +102,7 @@ class OptimConfig:
     decay_margin: float = 0.033  # metres: decay once mean validation ADD(S) falls below it
     decay_factor: float = 0.3  # multiplies lr, min lr and w
     decay_margin_factor: float = 0.8  # shrinks the margin after each decay
+    refine_margin: float = 0.013  # metres: a refiner (model.refine_iterations) starts below it
     # The cosine's clock: "steps" (the paper's), or "budget": whichever of the step budget and
     # trainer.max_time ends first (a time-limited run then ends annealed).
     cosine_over: str = "steps"

@@ -155,6 +155,7 @@ class DTTDLitModule(pl.LightningModule):
             coord_weight=float(loss.get("coord_weight", 0.0)),
             symmetry_weight=float(loss.get("symmetry_weight", 0.02)),
             symmetry_target=str(loss.get("symmetry_target", "nearest")),
+            appearance_weight=float(loss.get("appearance_weight", 1.0)),
         )
         self.net: nn.Module | None = None
         self._output_checked = False  # the first forward's output is checked against the contract
@@ -215,6 +216,19 @@ class DTTDLitModule(pl.LightningModule):
             assert self.net is not None
             cast(Any, self.net).set_symmetries(
                 self.shape_symmetry_lut, self.shape_symmetry_counts, model_points=self._model_points
+            )
+
+    def on_fit_start(self) -> None:
+        strategy = self.trainer.strategy
+        if (
+            getattr(self.net, "refiner", None) is not None
+            and isinstance(strategy, pl.strategies.DDPStrategy)
+            and not strategy._ddp_kwargs.get("find_unused_parameters", False)
+        ):
+            raise ValueError(
+                "model.refine_iterations > 0 under DDP needs "
+                "trainer.strategy.find_unused_parameters=true: the refiner is idle until it "
+                "starts, and the estimator is frozen after"
             )
 
     def setup(self, stage: str) -> None:
@@ -294,7 +308,11 @@ class DTTDLitModule(pl.LightningModule):
         out = self(batch)
         parts = self._loss(out, batch)
         bs = int(batch["obj_id"].shape[0])
-        keys = [k for k in ("loss", "add", "chamfer", "coords", "symmetry") if k in parts]
+        keys = [
+            k
+            for k in ("loss", "add", "chamfer", "coords", "symmetry", "appearance", "refine")
+            if k in parts
+        ]
         finite = torch.isfinite(torch.stack([parts[k].detach().float() for k in keys])).tolist()
         bad = [k for k, ok in zip(keys, finite, strict=True) if not ok]  # one device sync
         if self._any_rank(bool(bad)):
@@ -310,7 +328,7 @@ class DTTDLitModule(pl.LightningModule):
         self.log("train/loss", parts["loss"], prog_bar=True, **log)
         self.log("train/loss_add", parts["add"], **log)
         self.log("train/loss_chamfer", parts["chamfer"], **log)
-        for extra in ("coords", "symmetry"):
+        for extra in ("coords", "symmetry", "appearance", "refine"):
             if extra in parts:
                 self.log(f"train/loss_{extra}", parts[extra], **log)
         self.log("train/add_dist", parts["dis"], prog_bar=True, **log)

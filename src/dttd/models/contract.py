@@ -18,8 +18,10 @@ A pose network is an ``nn.Module`` class under ``dttd.models`` with
   (B, P, 3)`` (a reconstruction for the Chamfer loss; a network that has one sets
   ``reconstructs = True`` when built with it), ``coords (B, N, 3)`` (object-frame coordinates for
   ``loss.coord_weight``), or a symmetry head's ``sym_logits (B, K)``, ``rot_raw``, ``trans_raw``
-  (with a ``symmetry_head`` attribute and ``set_symmetries(table, counts)``). A network that
-  predicts one pose per instance returns ``N = 1``.
+  (with a ``symmetry_head`` attribute and ``set_symmetries(table, counts)``), ``copy_fit (B, K)``
+  (an appearance copy classifier's colour fit, ``loss.appearance_weight``), or a refiner's
+  ``refine_rot (B, K, 3, 3)`` / ``refine_trans (B, K, 3)`` (every iteration's pose; the loss is
+  then the refiner's alone). A network that predicts one pose per instance returns ``N = 1``.
 * ``select_pose(out) -> (R (B, 3, 3), t (B, 3), conf (B,))``: the pose of each instance that the
   metrics score (the default, :func:`select_pose`, takes the most confident point's).
 * optionally a classmethod ``config_label(model_cfg) -> str`` naming a configured variant in

@@ -19,7 +19,14 @@ Differences from the release, none of which changes the estimator's computation:
   ``rotation_repr="6d"``, ``center_points`` and a symmetry head (``symmetry_copies``), so the
   comparison with DTTDNet can give both the same levers.
 
-The iterative refiner of the release (PoseRefineNet) is not part of this module.
+With ``refine_iterations = K > 0`` the release's iterative refiner
+(:class:`~dttd.models.refiner.PoseRefiner`) is built beside the estimator. It is trained after
+the estimator, as in the release: the callback :class:`~dttd.lit.callbacks.RefineStart` calls
+:meth:`DenseFusion.start_refinement` once the mean validation ADD(S) falls below
+``optim.refine_margin``; from then on the estimator is frozen (no gradients, BatchNorm and
+dropout in evaluation mode), the outputs are the refined pose of every instance (the same for all
+its points), and the loss is the refiner's (``refine_rot``/``refine_trans``: every iteration's
+pose, :class:`~dttd.models.losses.PoseLoss`). Before that the refiner is not run.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ from torch import nn
 from dttd.geometry import matrix_to_quaternion
 from dttd.models.contract import select_pose
 from dttd.models.heads import ClassHead, PoseHeads, SymmetryCopies
+from dttd.models.refiner import PoseRefiner
 from dttd.models.rgb_encoder import RGBEncoder
 
 __all__ = ["DenseFusion"]
@@ -57,7 +65,13 @@ class DenseFusion(SymmetryCopies, nn.Module):
     symmetry_copies: 0 (the release) or K > 0: a symmetry head as in DTTDNet (needs
         ``rotation_repr="6d"``), classifying the copy from the PSP features pooled per crop
         quadrant and the fused features pooled over the points.
+    refine_iterations: 0 (default; the paper compares without refinement) or K > 0: the
+        release's iterative refiner, K iterations once started (see the module docstring).
+    refine_point_widths, refine_fusion_widths, refine_head_widths: the refiner's widths (the
+        release's: 64-128, 512-1024, 512-128).
     """
+
+    refine_active: torch.Tensor
 
     def __init__(
         self,
@@ -78,6 +92,10 @@ class DenseFusion(SymmetryCopies, nn.Module):
         rotation_repr: str = "quat",
         center_points: bool = False,
         symmetry_copies: int = 0,
+        refine_iterations: int = 0,
+        refine_point_widths: Sequence[int] = (64, 128),
+        refine_fusion_widths: Sequence[int] = (512, 1024),
+        refine_head_widths: Sequence[int] = (512, 128),
     ):
         super().__init__()
         if len(point_widths) != 2 or len(fusion_widths) != 2:
@@ -109,6 +127,42 @@ class DenseFusion(SymmetryCopies, nn.Module):
                 4 * psp_channels + 2 * head_in, num_classes, self.symmetry_copies, head_widths
             )
             self._init_symmetry_table(num_classes, self.symmetry_copies)
+        if refine_iterations < 0:
+            raise ValueError(f"refine_iterations must be >= 0, got {refine_iterations}")
+        self.refine_iterations = int(refine_iterations)
+        self.refiner: PoseRefiner | None = None
+        if self.refine_iterations:
+            self.refiner = PoseRefiner(
+                num_classes, d_rgb, refine_point_widths, refine_fusion_widths, refine_head_widths
+            )
+        # Saved with the weights, so a resumed or evaluated checkpoint refines as it was trained.
+        self.register_buffer("refine_active", torch.tensor(False))
+        self._register_load_state_dict_pre_hook(self._not_refining_if_absent)
+
+    @staticmethod
+    def _not_refining_if_absent(state_dict, prefix, *args) -> None:
+        """Checkpoints from before the refiner existed load as not refining."""
+        state_dict.setdefault(prefix + "refine_active", torch.tensor(False))
+
+    def start_refinement(self) -> None:
+        """Freeze the estimator and let the refiner take over (training and outputs)."""
+        if self.refiner is None:
+            raise RuntimeError("start_refinement needs a network built with refine_iterations > 0")
+        self.refine_active.fill_(True)
+        self.train(self.training)
+
+    def _estimator_modules(self) -> list[nn.Module]:
+        return [m for name, m in self.named_children() if name != "refiner"]
+
+    def train(self, mode: bool = True):
+        """Once refinement has started the estimator stays frozen in evaluation mode."""
+        super().train(mode)
+        if bool(self.refine_active):
+            for module in self._estimator_modules():
+                module.train(False)
+                for param in module.parameters():
+                    param.requires_grad_(False)
+        return self
 
     def forward(
         self, rgb: torch.Tensor, points: torch.Tensor, choose: torch.Tensor, obj_id: torch.Tensor
@@ -155,7 +209,26 @@ class DenseFusion(SymmetryCopies, nn.Module):
             )
             logits = self.symmetry_head(pooled[:, None], obj_id)[:, 0].float()
             out.update(self._classify_copy(logits, out, obj_id))
+        if self.refiner is not None and bool(self.refine_active):
+            out = self._refine(out, points, colour, obj_id)
         return out
+
+    def _refine(self, out: dict, points, colour, obj_id) -> dict:
+        """Every iteration's refined pose, and the last one as every point's output."""
+        R, t, _ = select_pose(out)
+        assert self.refiner is not None
+        Rs, ts = self.refiner(points, colour.detach().float(), obj_id, R, t, self.refine_iterations)
+        N = points.shape[1]
+        R_last = Rs[:, -1]
+        refined = {
+            "rot": R_last[:, None].expand(-1, N, -1, -1),
+            "trans": ts[:, -1][:, None].expand(-1, N, -1),
+            "quat": matrix_to_quaternion(R_last.detach())[:, None].expand(-1, N, -1),
+            "refine_rot": Rs,
+            "refine_trans": ts,
+        }
+        # The symmetry head's raw pose is the estimator's; the refined pose is the answer.
+        return {k: v for k, v in out.items() if k not in ("rot_raw", "trans_raw")} | refined
 
     select_pose = staticmethod(select_pose)
 

@@ -13,11 +13,12 @@ from typing import Literal
 import torch
 from torch import nn
 
-from dttd.geometry import matrix_to_quaternion
+from dttd.geometry import matrix_to_quaternion, point_moments
 from dttd.models.contract import full_model_config, select_pose
 from dttd.models.fusion import ModalityFusion, PointwiseFusion
 from dttd.models.gff import GlobalFilter
 from dttd.models.heads import (
+    AppearanceCopyClassifier,
     ClassHead,
     CropCNN,
     PoseHeads,
@@ -30,7 +31,7 @@ from dttd.models.rgb_encoder import RGBEncoder
 __all__ = ["DTTDNet", "select_pose"]
 
 #: How a symmetry head tells the copy (``DTTDNet(copy_classifier=...)``).
-COPY_CLASSIFIERS = ("pooled", "texture")
+COPY_CLASSIFIERS = ("pooled", "texture", "appearance")
 
 
 class DTTDNet(SymmetryCopies, nn.Module):
@@ -61,6 +62,16 @@ class DTTDNet(SymmetryCopies, nn.Module):
         (mean and max, as DenseFusion's per-point features carry its global feature). Off in
         the paper. At CPU widths the per-point features alone did not carry a box's yaw to
         the rotation head although their pooled form does (``tools/probe_rotation_features.py``).
+    point_moments: the pose heads also see the observed points' second moments
+        (:func:`~dttd.geometry.point_moments`: 7 values per instance, outliers clipped). Off in
+        the paper, and off in the CPU preset: a head trained on these seven numbers alone reads
+        the markers' axis better than the network, the boxes' yaw no better (README).
+    head_norm: standardise every channel of the pose heads' input (a BatchNorm without scale
+        and shift, running statistics in evaluation) before the heads. Off in the paper, on in
+        the CPU preset. The fused features' channels, their pooled maxima above all, have
+        offsets and scales far from what an MLP's default initialisation expects; a probe that
+        reads a box's yaw from them standardises its input (``tools/probe_rotation_features.py``,
+        ``--raw`` without: worse).
     rotation_repr: ``"quat"`` (the paper's quaternion) or ``"6d"`` (the continuous 6D form;
         the output then also has ``rot``).
     center_points: feed the geometry branch the points minus their per-axis median (the
@@ -84,7 +95,10 @@ class DTTDNet(SymmetryCopies, nn.Module):
         on the PSP features pooled per crop quadrant and the pooled point features) or
         ``"texture"`` (:class:`~dttd.models.heads.TextureCopyClassifier`: each point's colour
         and colour feature against a learnt appearance field of the object, evaluated where the
-        point lands under each copy of the most confident raw pose).
+        point lands under each copy of the most confident raw pose) or ``"appearance"``
+        (:class:`~dttd.models.heads.AppearanceCopyClassifier`: a per-class colour field
+        fitted to the pixels at their ground-truth object coordinates, ``out["copy_fit"]``,
+        and each copy scored by how well it predicts the points' colours).
     copy_cnn_width: with a pooled copy classifier, > 0 adds a small plain CNN on the colour crop
         (:class:`~dttd.models.heads.CropCNN`, widths ``w..4w``) to the copy classifier's input;
         0 (default): the classifier sees only the pose network's own features.
@@ -126,6 +140,8 @@ class DTTDNet(SymmetryCopies, nn.Module):
         gff_dropout: float = 0.0,
         head_widths: Sequence[int] = (640, 256, 128),
         head_context: bool = False,
+        point_moments: bool = False,
+        head_norm: bool = False,
         rotation_repr: str = "quat",
         center_points: bool = False,
         decoder_init_scale: float = 1.0,
@@ -191,6 +207,9 @@ class DTTDNet(SymmetryCopies, nn.Module):
             head_in += pointwise_d_model
         self.head_context = bool(head_context)
         pose_in = 3 * head_in if self.head_context else head_in
+        self.point_moments = bool(point_moments)
+        pose_in += 7 if self.point_moments else 0
+        self.head_norm = nn.BatchNorm1d(pose_in, affine=False) if head_norm else None
         self.heads = PoseHeads(pose_in, num_classes, head_widths, rotation_repr)
         self.coordinate_head = (
             ClassHead(head_in, num_classes, 3, head_widths) if coordinate_head else None
@@ -205,10 +224,12 @@ class DTTDNet(SymmetryCopies, nn.Module):
                 raise ValueError(
                     f"copy_classifier must be one of {COPY_CLASSIFIERS}, got {copy_classifier!r}"
                 )
+            if copy_classifier != "pooled" and copy_cnn_width > 0:
+                raise ValueError("copy_cnn_width applies to copy_classifier='pooled' only")
             if copy_classifier == "texture":
-                if copy_cnn_width > 0:
-                    raise ValueError("copy_cnn_width applies to copy_classifier='pooled' only")
                 self.symmetry_head = TextureCopyClassifier(3 + d_rgb, num_classes)
+            elif copy_classifier == "appearance":
+                self.symmetry_head = AppearanceCopyClassifier(num_classes)
             else:
                 self.copy_cnn = CropCNN(copy_cnn_width) if copy_cnn_width > 0 else None
                 extra = self.copy_cnn.out_dim if self.copy_cnn is not None else 0
@@ -273,6 +294,11 @@ class DTTDNet(SymmetryCopies, nn.Module):
         if self.head_context:
             context = (features.mean(1, keepdim=True), features.amax(1, keepdim=True))
             head_input = torch.cat([features, *(c.expand_as(features) for c in context)], dim=-1)
+        if self.point_moments:
+            moments = point_moments(points.float()).to(head_input.dtype)[:, None]
+            head_input = torch.cat([head_input, moments.expand(-1, points.shape[1], -1)], -1)
+        if self.head_norm is not None:
+            head_input = self.head_norm(head_input.transpose(1, 2)).transpose(1, 2)
         rotation, offset, conf = self.heads(head_input, obj_id)
         if rotation.ndim == 4:  # a matrix head: keep the matrices, quaternions for the contract
             out = {"quat": matrix_to_quaternion(rotation.detach()), "rot": rotation}
@@ -290,6 +316,14 @@ class DTTDNet(SymmetryCopies, nn.Module):
                 self.symmetry_table[obj_id], obj_id,
             ).float()  # fmt: skip
             out.update(self._classify_copy(logits, out, obj_id))
+        elif self.symmetry_head is not None and self.copy_classifier == "appearance":
+            pixel = torch.gather(rgb.flatten(2), 2, choose[:, None].expand(-1, 3, -1))
+            R_raw, t_raw, _ = select_pose(out)
+            logits, fit = self.symmetry_head(
+                pixel.transpose(1, 2).float(), points.float(), R_raw.detach().float(),
+                t_raw.detach().float(), self.symmetry_table[obj_id], obj_id,
+            )  # fmt: skip
+            out.update(self._classify_copy(logits, out, obj_id), copy_fit=fit)
         elif self.symmetry_head is not None:
             parts = [rgb_global.to(features.dtype), features.mean(1), features.amax(1)]
             if self.copy_cnn is not None:

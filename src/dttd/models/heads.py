@@ -21,6 +21,7 @@ from dttd.geometry import matrix_to_quaternion
 
 __all__ = [
     "ROTATION_REPRS",
+    "AppearanceCopyClassifier",
     "ClassHead",
     "PoseHeads",
     "SymmetryCopies",
@@ -76,7 +77,35 @@ class CropCNN(nn.Module):
         return F.adaptive_avg_pool2d(self.body(rgb), 2).flatten(1)
 
 
-class TextureCopyClassifier(nn.Module):
+class _CopyField(nn.Module):
+    """What the field copy classifiers share: Fourier features of object coordinates, and
+    where each observed point lands in the object frame under each copy of a raw pose."""
+
+    octaves: torch.Tensor
+
+    def __init__(self, points: int, frequencies: int, length: float):
+        super().__init__()
+        self.points, self.length = int(points), float(length)
+        self.register_buffer(
+            "octaves", math.pi * 2.0 ** torch.arange(frequencies, dtype=torch.float32) / length,
+            persistent=False,
+        )  # fmt: skip
+
+    def fourier(self, x: torch.Tensor) -> torch.Tensor:
+        """``(..., 3)`` metres -> ``(..., 3 + 6 F)``."""
+        ang = (x[..., None] * self.octaves).flatten(-2)  # (..., 3F)
+        return torch.cat([x / self.length, ang.sin(), ang.cos()], dim=-1)
+
+    @staticmethod
+    def object_coordinates(points, R, t, copies) -> torch.Tensor:
+        """``points (B, N, 3)`` camera frame under each copy ``S_k`` of ``(R, t)``:
+        ``S_k R^T (x - t) + s_k``, ``(B, K, N, 3)`` metres."""
+        local = (points - t[:, None]) @ R  # (B, N, 3): R^T (x - t) per point
+        S_R, S_t = copies[..., :3, :3], copies[..., :3, 3]  # (B, K, 3, 3), (B, K, 3)
+        return torch.einsum("bkij,bnj->bkni", S_R, local) + S_t[:, :, None]
+
+
+class TextureCopyClassifier(_CopyField):
     """Which shape-symmetric copy a pose is, from where each point's colour lies on the object.
 
     The raw pose ``(R, t)`` of a symmetry head is the ground truth composed with an unknown copy
@@ -111,35 +140,76 @@ class TextureCopyClassifier(nn.Module):
         length: float = 0.1,
         points: int = 32,
     ):
-        super().__init__()
-        self.points = int(points)
+        super().__init__(points, frequencies, length)
         self.phi = nn.Sequential(
             nn.Linear(colour_dim, width), nn.ReLU(), nn.Linear(width, width), nn.ReLU(),
             nn.Linear(width, dim),
         )  # fmt: skip
-        self.register_buffer(
-            "octaves", math.pi * 2.0 ** torch.arange(frequencies, dtype=torch.float32) / length,
-            persistent=False,
-        )  # fmt: skip
-        self.length = float(length)
         self.psi = ClassHead(3 + 6 * frequencies, num_classes, dim, (width, width))
         self.scale = nn.Parameter(torch.tensor(1.0 / math.sqrt(dim)))
-
-    def fourier(self, x: torch.Tensor) -> torch.Tensor:
-        """``(..., 3)`` metres -> ``(..., 3 + 6 F)``."""
-        ang = (x[..., None] * self.octaves).flatten(-2)  # (..., 3F)
-        return torch.cat([x / self.length, ang.sin(), ang.cos()], dim=-1)
 
     def forward(self, colours, points, R, t, copies, obj_id) -> torch.Tensor:
         colours, points = colours[:, : self.points], points[:, : self.points]
         B, N, _ = points.shape
         K = copies.shape[1]
-        local = (points - t[:, None]) @ R  # (B, N, 3): R^T (x - t) per point
-        S_R, S_t = copies[..., :3, :3], copies[..., :3, 3]  # (B, K, 3, 3), (B, K, 3)
-        at = torch.einsum("bkij,bnj->bkni", S_R, local) + S_t[:, :, None]  # (B, K, N, 3)
+        at = self.object_coordinates(points, R, t, copies)  # (B, K, N, 3)
         field = self.psi(self.fourier(at).reshape(B, K * N, -1), obj_id).view(B, K, N, -1)
         look = self.phi(colours)  # (B, N, dim)
         return self.scale * torch.einsum("bnd,bknd->bk", look, field) / N
+
+
+class AppearanceCopyClassifier(_CopyField):
+    """Which shape-symmetric copy a pose is, from a colour field of each object fitted to its pixels.
+
+    A per-class field ``f_c(x)`` predicts the (ImageNet-normalised) colour of object ``c`` at
+    object coordinates ``x`` (metres). It is fitted by regression: each observed point's pixel
+    colour against the field where the point lies under the ground truth's copy of the raw pose
+    (``fit``, the loss's ``appearance`` term), so it learns the print from every training view
+    with a dense target, whatever the classifier's decisions are. Copy ``k`` is then scored by
+    how well the field, evaluated where the points land under that copy, matches their colours
+    once the mean colour is removed (a brighter or darker view shifts every copy alike)::
+
+        local_i = R^T (x_i - t),   e_ki = f_c(S_k local_i + s_k) - colour_i
+        logit_k = -scale * mean_i || e_ki - mean_j e_kj ||^2,   fit_k = mean_i || e_ki ||^2
+
+    Unlike :class:`TextureCopyClassifier` the field has a target of its own (the pixels), not
+    only the copy's cross-entropy.
+
+    ``colours (B, N, 3)``, ``points (B, N, 3)`` camera frame (m), ``R (B, 3, 3)`` / ``t (B, 3)``
+    the raw pose (detach it: the classifier must not move the pose), ``copies (B, K, 4, 4)``,
+    ``obj_id (B,)`` -> ``(logits (B, K), fit (B, K))``. Only the first ``points`` points are
+    used (the observed points are a random sample, so these are a random subset). ``length``
+    (m) scales object coordinates; ``frequencies`` Fourier octaves from wavelength ``2 length``.
+    """
+
+    def __init__(
+        self,
+        num_classes: int,
+        width: int = 32,
+        frequencies: int = 5,
+        length: float = 0.1,
+        points: int = 32,
+        class_dim: int = 16,
+    ):
+        super().__init__(points, frequencies, length)
+        self.embed = nn.Embedding(num_classes, class_dim)
+        self.field = ClassHead(3 + 6 * frequencies + class_dim, num_classes, 3, (width, width))
+        self.log_scale = nn.Parameter(torch.tensor(math.log(4.0)))
+
+    def colour_at(self, x: torch.Tensor, obj_id: torch.Tensor) -> torch.Tensor:
+        """``x (B, M, 3)`` object coordinates (m) -> the field's colours ``(B, M, 3)``."""
+        code = self.embed(obj_id)[:, None].expand(-1, x.shape[1], -1)
+        return self.field(torch.cat([self.fourier(x), code], -1), obj_id)
+
+    def forward(self, colours, points, R, t, copies, obj_id) -> tuple[torch.Tensor, torch.Tensor]:
+        colours, points = colours[:, : self.points], points[:, : self.points]
+        B, N, _ = points.shape
+        K = copies.shape[1]
+        at = self.object_coordinates(points, R, t, copies)  # (B, K, N, 3)
+        err = self.colour_at(at.reshape(B, K * N, 3), obj_id).view(B, K, N, 3) - colours[:, None]
+        fit = err.square().mean((-1, -2))  # (B, K)
+        centred = err - err.mean(2, keepdim=True)
+        return -self.log_scale.exp() * centred.square().mean((-1, -2)), fit
 
 
 def rotation_from_6d(x: torch.Tensor) -> torch.Tensor:

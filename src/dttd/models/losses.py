@@ -238,6 +238,10 @@ class PoseLoss:
             ``sym_logits``.
         symmetry_target: which copy the ADD is measured to when symmetries are given:
             ``"nearest"`` (to each point's prediction: the minimum) or ``"canonical"``.
+        appearance_weight: weight of the colour-field fit of an appearance copy classifier
+            (``out["copy_fit"] (B, K)``: the fit under each copy; the ground truth's copy is
+            taken), reported as ``appearance``. Only the field's weights receive it, so under
+            Adam it sets the balance with the copy's cross-entropy, not a learning rate.
     """
 
     def __init__(
@@ -249,6 +253,7 @@ class PoseLoss:
         coord_huber: float = 0.01,
         symmetry_weight: float = 0.02,
         symmetry_target: str = "nearest",
+        appearance_weight: float = 1.0,
     ):
         refs = ("cad", "cad_posed", "depth", "none")
         if cdl_reference not in refs:
@@ -265,6 +270,7 @@ class PoseLoss:
                 f"symmetry_target must be nearest or canonical, got {symmetry_target!r}"
             )
         self.symmetry_target = symmetry_target
+        self.appearance_weight = float(appearance_weight)
 
     def __call__(
         self,
@@ -293,6 +299,8 @@ class PoseLoss:
             the ADD(-S) of the most confident point, metres, detached).
         """
         w = self.w if w is None else w
+        if "refine_rot" in out:  # a refining network: its estimator is frozen, the refiner learns
+            return self._refine_loss(out, batch, symmetric)
         quat, trans = out["quat"].float(), out["trans"].float()
         conf = out["conf"].float()
         model_points, target = batch["model_points"].float(), batch["target"].float()
@@ -340,6 +348,10 @@ class PoseLoss:
                 out["sym_logits"].float(), copy_index[:, 0]
             )
             loss = loss + self.symmetry_weight * parts["symmetry"]
+            if "copy_fit" in out:
+                fit = out["copy_fit"].float().gather(1, copy_index[:, :1])  # (B, 1)
+                parts["appearance"] = fit.mean()
+                loss = loss + self.appearance_weight * parts["appearance"]
         if self.coord_weight > 0:
             if "coords" not in out:
                 raise ValueError(
@@ -351,3 +363,20 @@ class PoseLoss:
             )  # fmt: skip
             loss = loss + self.coord_weight * parts["coords"]
         return {"loss": loss, **parts}
+
+    @staticmethod
+    def _refine_loss(out, batch, symmetric) -> dict[str, torch.Tensor]:
+        """DenseFusion's refiner loss: the ADD (ADD-S for ``symmetric`` instances) of every
+        iteration's pose (``refine_rot (B, K, 3, 3)``, ``refine_trans (B, K, 3)``), averaged;
+        ``dis`` is the last iteration's."""
+        Rs, ts = out["refine_rot"].float(), out["refine_trans"].float()
+        model_points, target = batch["model_points"].float(), batch["target"].float()
+        dis = add_per_pose(Rs, ts, batch["R"].float(), batch["t"].float(), model_points)
+        if symmetric is not None and bool(symmetric.any()):
+            sym = symmetric.to(device=dis.device, dtype=torch.bool)
+            dis_sym = adds_per_pose(Rs[sym], ts[sym], target[sym], model_points[sym])
+            dis = dis.index_put((sym.nonzero().squeeze(1),), dis_sym)
+        refine = dis.mean()
+        zero = refine.new_zeros(())
+        return {"loss": refine, "add": refine, "chamfer": zero, "dis": dis[:, -1].mean().detach(),
+                "refine": refine}  # fmt: skip

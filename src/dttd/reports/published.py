@@ -24,6 +24,7 @@ __all__ = [
     "PUBLISHED_DEPTH_ADD",
     "PUBLISHED_MAIN_COMPARISON",
     "PUBLISHED_SOURCE",
+    "PUBLISHED_YCB_VIDEO",
     "published_row",
 ]
 
@@ -74,6 +75,14 @@ PUBLISHED_MAIN_COMPARISON: dict[str, tuple[float, float]] = {
     "ES6D": (13.25, 37.38),
     "BundleSDF": (46.86, 55.74),
     "DTTDNet": (73.99, 88.10),
+}
+
+#: YCB-Video test set, all objects, without refinement (the DTTDNet paper's YCB-Video comparison;
+#: DenseFusion's per-pixel row as its own paper reports it): method -> ADD-S AUC (x100) and
+#: ADD-S < 2 cm (percent), YCB-Video's convention (ADD-S for every object).
+PUBLISHED_YCB_VIDEO: dict[str, dict[str, float]] = {
+    "DTTDNet": {"adds_auc": 94.19, "adds_lt_2cm": 96.14},
+    "DenseFusion": {"adds_auc": 91.20, "adds_lt_2cm": 95.30},
 }
 
 #: The 18 DTTD-Mobile objects of the paper's per-object table (Table 2), by their id in the

@@ -28,6 +28,7 @@ from dttd.reports.published import (
     METRICS,
     PUBLISHED_MAIN_COMPARISON,
     PUBLISHED_SOURCE,
+    PUBLISHED_YCB_VIDEO,
     published_row,
 )
 from dttd.reports.sweep import Job, JobStatus, SweepSpec, job_dir, job_status
@@ -517,6 +518,26 @@ def _variant_name(row: TableRow) -> str:
     return f"{row.label} {params}".strip()
 
 
+def _variant_cells(t: PerObjectTable, obj: str, keys: Sequence[str], pm: str) -> list[str]:
+    """``obj``'s seed mean ± std of each of ``keys`` for every variant (or the variant's state)."""
+    cells = []
+    for row in t.variants:
+        for key in keys:
+            if not row.finished:
+                cells.append(row.state)
+            else:
+                cells.append(_fmt(*t.cell(row, obj, key), pm=pm) or "no instances")
+    return cells
+
+
+def _csv_text(headers: Sequence[str], body: Sequence[Sequence[str]]) -> str:
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(headers)
+    writer.writerows(body)
+    return out.getvalue()
+
+
 def _per_object_cells(t: PerObjectTable, pm: str = " ± ") -> tuple[list[str], list[list[str]]]:
     headers = ["object", "depth-ADD (m)"]
     for row in t.variants:
@@ -525,13 +546,7 @@ def _per_object_cells(t: PerObjectTable, pm: str = " ± ") -> tuple[list[str], l
     for obj in t.objects:
         depth = mean_std([t.cell(row, obj, "depth_add")[0] for row in t.variants])[0]
         cells = [obj, _fmt(depth, None, digits=4) or "n/a"]
-        for row in t.variants:
-            for key in ("add_auc", "adds_auc"):
-                if not row.finished:
-                    cells.append(row.state)
-                else:
-                    cells.append(_fmt(*t.cell(row, obj, key), pm=pm) or "no instances")
-        body.append(cells)
+        body.append(cells + _variant_cells(t, obj, ("add_auc", "adds_auc"), pm))
     add, adds = PUBLISHED_MAIN_COMPARISON["DTTDNet"]
     body.append(
         ["DTTDNet, mean of 18 objects (published)", ""]
@@ -560,12 +575,60 @@ def per_object_latex(t: PerObjectTable) -> str:
 
 
 def per_object_csv(t: PerObjectTable) -> str:
-    headers, body = _per_object_cells(t, pm="±")
-    out = io.StringIO()
-    writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(headers)
-    writer.writerows(body)
-    return out.getvalue()
+    return _csv_text(*_per_object_cells(t, pm="±"))
+
+
+# --------------------------------------------------------------------------------------------
+# YCB-Video-style table (ADD-S AUC and ADD-S < 2 cm per object, the DenseFusion convention)
+# --------------------------------------------------------------------------------------------
+def is_ycb_video(table: Table) -> bool:
+    """Whether every finished job of ``table`` trained and tested on YCB-Video (``data.source``)."""
+    sources = {
+        ((r.config or {}).get("data") or {}).get("source")
+        for row in table.method_rows
+        for r in row.finished
+    }
+    return sources == {"ycb_video"}
+
+
+def _ycb_cells(t: PerObjectTable, pm: str = " ± ") -> tuple[list[str], list[list[str]]]:
+    headers = ["object"]
+    for row in t.variants:
+        headers += [f"{_variant_name(row)}: ADD-S AUC", f"{_variant_name(row)}: ADD-S < 2 cm (%)"]
+    body = []
+    for obj in t.objects:
+        body.append([obj, *_variant_cells(t, obj, ("adds_auc", "adds_lt_2cm"), pm)])
+    return headers, body
+
+
+def _ycb_published_body() -> list[list[str]]:
+    return [
+        [f"{method} (published)", f"{f['adds_auc']:.2f}", f"{f['adds_lt_2cm']:.2f}"]
+        for method, f in PUBLISHED_YCB_VIDEO.items()
+    ]
+
+
+def ycb_markdown(t: PerObjectTable) -> str:
+    headers, body = _ycb_cells(t)
+    notes = [
+        "YCB-Video's convention: ADD-S (nearest-neighbour distance) for every object, its AUC up "
+        "to 0.1 m (x100) and the share below 2 cm; mean ± sample std over seeds.",
+        *t.provenance,
+    ]
+    measured = markdown_section(t.title, headers, body, notes)
+    published = markdown_section(
+        "Published, YCB-Video test set, all objects, without refinement",
+        ["method", "ADD-S AUC", "ADD-S < 2 cm (%)"],
+        _ycb_published_body(),
+        ["DTTDNet: the DTTDNet paper; DenseFusion: its own paper (per-pixel fusion)."],
+    )
+    return measured + "\n" + published
+
+
+def ycb_csv(t: PerObjectTable) -> str:
+    headers, body = _ycb_cells(t, pm="±")
+    published = [line + [""] * (len(headers) - len(line)) for line in _ycb_published_body()]
+    return _csv_text(headers, [*body, *published])
 
 
 # --------------------------------------------------------------------------------------------
@@ -578,7 +641,9 @@ def _write(path: Path, text: str) -> Path:
 def write_table_files(
     table: Table, out_dir: str | os.PathLike, per_object: bool = True
 ) -> list[Path]:
-    """``<out>/<name>.{md,tex,csv}`` (and ``<name>_per_object.*``); returns the paths."""
+    """``<out>/<name>.{md,tex,csv}`` (and ``<name>_per_object.*``; for a table whose jobs all ran
+    on YCB-Video also ``<name>_ycb_video.{md,csv}``, ADD-S AUC and ADD-S < 2 cm per object with the
+    published figures); returns the paths."""
     out = Path(out_dir)
     paths = [
         _write(out / f"{table.name}.md", to_markdown(table)),
@@ -591,5 +656,12 @@ def write_table_files(
             _write(out / f"{t.name}.md", per_object_markdown(t)),
             _write(out / f"{t.name}.tex", per_object_latex(t)),
             _write(out / f"{t.name}.csv", per_object_csv(t)),
+        ]
+    if is_ycb_video(table):
+        t = build_per_object_table(table)
+        t.name, t.title = f"{table.name}_ycb_video", f"{table.title}: YCB-Video convention"
+        paths += [
+            _write(out / f"{t.name}.md", ycb_markdown(t)),
+            _write(out / f"{t.name}.csv", ycb_csv(t)),
         ]
     return paths

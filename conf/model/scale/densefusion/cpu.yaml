@@ -13,3 +13,8 @@ head_widths: [128, 64, 32]
 rotation_repr: 6d
 center_points: true
 symmetry_copies: 72
+# The iterative refiner (only built with model.refine_iterations > 0; off by default, as in the
+# paper's comparison), shrunk like the estimator.
+refine_point_widths: [32, 64]
+refine_fusion_widths: [128, 256]
+refine_head_widths: [128, 64]

@@ -27,3 +27,5 @@ center_points: true        # the geometry branch sees the points minus their med
 decoder_init_scale: 0.03   # the reconstruction starts object-sized: no Chamfer-dominated start
 symmetry_copies: 72        # symmetry head: pose up to the shape symmetries + which copy
 head_context: true         # the pose heads also see the pooled features (a box's yaw is global)
+head_norm: true            # standardise the heads' input per channel (a BatchNorm without affine)
+copy_classifier: appearance  # the copy from a colour field fitted to the pixels (README)
