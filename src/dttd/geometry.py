@@ -17,6 +17,7 @@ __all__ = [
     "backproject",
     "backproject_np",
     "is_rotation_np",
+    "lower_median",
     "matrix_to_quaternion",
     "point_moments",
     "pose_matrix_np",
@@ -115,6 +116,13 @@ def transform_points(R: torch.Tensor, t: torch.Tensor, points: torch.Tensor) -> 
     return points @ R.transpose(-1, -2) + t.unsqueeze(-2)
 
 
+def lower_median(x: torch.Tensor, dim: int = 1) -> torch.Tensor:
+    """``torch.median(x, dim, keepdim=True).values`` (the lower of the two middle values for an
+    even count), computed by a sort so that it exports to ONNX, which has no median operator."""
+    n = x.shape[dim]
+    return x.sort(dim=dim).values.narrow(dim, (n - 1) // 2, 1)
+
+
 def point_moments(points: torch.Tensor, clip: float = 2.5) -> torch.Tensor:
     """Second moments of each point set about its median: ``(B, N, 3)`` metres -> ``(B, 7)``.
 
@@ -124,9 +132,9 @@ def point_moments(points: torch.Tensor, clip: float = 2.5) -> torch.Tensor:
     to at most ``clip`` times the median offset length, so that a few background points far
     behind the object (a LiDAR's mixed border pixels) cannot turn the axes.
     """
-    offset = points - points.median(dim=1, keepdim=True).values  # (B, N, 3)
+    offset = points - lower_median(points, 1)  # (B, N, 3)
     length = offset.norm(dim=-1, keepdim=True)  # (B, N, 1)
-    limit = clip * length.median(dim=1, keepdim=True).values
+    limit = clip * lower_median(length, 1)
     offset = offset * (limit / length.clamp_min(1e-9)).clamp(max=1.0)
     cov = offset.transpose(1, 2) @ offset / points.shape[1]  # (B, 3, 3), m^2
     trace = cov.diagonal(dim1=1, dim2=2).sum(-1)  # (B,)

@@ -35,8 +35,10 @@ __all__ = [
     "color_jitter",
     "crop_box",
     "depth_add",
+    "instance_crop",
     "label_ids",
     "mask_bbox",
+    "network_inputs",
     "normalize_rgb",
     "placeholder_sample",
     "resize_crop",
@@ -230,6 +232,32 @@ def color_jitter(
 # The sample
 
 
+def instance_crop(rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray) -> CropData:
+    """The crop of one instance of a full frame, by the official crop rule (:func:`crop_box` of
+    the mask's box): ``rgb (H, W, 3)`` uint8, ``depth_m (H, W)`` float32 metres, ``mask (H, W)``
+    bool (non-empty)."""
+    r0, r1, c0, c1 = box = crop_box(mask_bbox(mask), *mask.shape)
+    return CropData(
+        rgb=np.ascontiguousarray(rgb[r0:r1, c0:c1]),
+        depth_m=depth_m[r0:r1, c0:c1],
+        mask=mask[r0:r1, c0:c1],
+        box=box,
+    )
+
+
+def network_inputs(
+    crop: CropData, K: np.ndarray, num_points: int, crop_size: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 2-4 of the module docstring for one instance: ``points (N, 3)`` float32 camera
+    frame (m), ``choose (N,)`` int64 flat indices into the resized crop, and the resized crop
+    ``(S, S, 3)`` uint8 (normalise it with :func:`normalize_rgb`). What training, evaluation and
+    :class:`~dttd.inference.PosePredictor` all call."""
+    pts, rows, cols = sample_points(crop, K, num_points, rng)
+    h, w = crop.mask.shape
+    choose = choose_in_resized(rows, cols, (h, w), crop_size)
+    return pts, choose, resize_crop(crop.rgb, crop_size)
+
+
 def build_sample(
     crop: CropData,
     *,
@@ -259,10 +287,7 @@ def build_sample(
             ``[-translation_noise, translation_noise]^3`` metres, added to ``points``, ``target``
             and ``t`` alike (so the pose stays consistent with the observation).
     """
-    pts, rows, cols = sample_points(crop, K, num_points, rng)
-    h, w = crop.mask.shape
-    choose = choose_in_resized(rows, cols, (h, w), crop_size)
-    rgb = resize_crop(crop.rgb, crop_size)
+    pts, choose, rgb = network_inputs(crop, K, num_points, crop_size, rng)
     R = np.asarray(R, dtype=np.float32)
     t = np.asarray(t, dtype=np.float32).copy()
     target = model_points @ R.T + t

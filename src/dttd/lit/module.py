@@ -162,11 +162,14 @@ class DTTDLitModule(pl.LightningModule):
         self.output_dir: Path | None = None  # where the test stage writes its tables
         self.test_summary: dict[str, Any] | None = None  # filled at the end of a test stage
         self.run_info: dict[str, Any] = {}  # extra fields for test/metrics.json
+        self.class_names: dict[int, str] = {}  # set from the data at set-up
+        self.input_settings: dict[str, int] = {}  # the data's num_points, crop_size, ... (setup)
         self.checkpoint_source: str | None = None  # the file a fit resumes from (for messages)
         self.val_loss = MeanMetric()
         # Kept in a plain dict so they stay out of state_dict (see the module docstring).
         self._metrics: dict[str, Any] = {}
         self._test_frames: list[str] = []
+        self._test_poses: list[torch.Tensor] = []  # (B, 12): R row-major, t (m), per batch
         self.nonfinite = {**NONFINITE_DEFAULTS, **dict(nonfinite or {})}
         if self.nonfinite["action"] not in ("stop", "skip"):
             raise ValueError(f"nonfinite_loss.action must be stop or skip: {self.nonfinite}")
@@ -246,6 +249,14 @@ class DTTDLitModule(pl.LightningModule):
             torch.backends.mkldnn.enabled = False  # type: ignore[assignment]
         dm = self._datamodule()
         self.class_names = {int(k): str(v) for k, v in dm.class_names.items()}
+        options = getattr(dm, "dataset_options", None)
+        if options is not None:  # what a predictor needs to prepare a frame as the data did
+            self.input_settings = {
+                "num_points": int(options.num_points),
+                "crop_size": int(options.crop_size),
+                "min_valid_pixels": int(options.min_valid_pixels),
+                "seed": int(options.seed),
+            }
         symmetric = [int(c) for c in dm.symmetric_classes]
         num_classes = int(self.hparams["num_classes"] or dm.num_classes)
         lut = torch.zeros(num_classes, dtype=torch.bool)
@@ -450,6 +461,7 @@ class DTTDLitModule(pl.LightningModule):
         assert self.net is not None
         R, t, _ = cast(Any, self.net).select_pose(out)  # the contract's (dttd.models.contract)
         self._update_pose_metric("test", R, t, batch)
+        self._test_poses.append(torch.cat([R.reshape(-1, 9), t], 1).detach().float().cpu())
         if self.hparams["baseline"]:
             R0, t0 = centroid_baseline(batch["points"])
             self._update_pose_metric("baseline", R0, t0, batch)
@@ -476,7 +488,7 @@ class DTTDLitModule(pl.LightningModule):
         self.val_loss.reset()
 
     def on_test_epoch_start(self) -> None:
-        self._test_frames = []
+        self._test_frames, self._test_poses = [], []
         for name in ("test", "baseline"):
             self._metric(name).reset()
 
@@ -485,7 +497,8 @@ class DTTDLitModule(pl.LightningModule):
         results = metric.compute()
         per_instance = metric.per_instance()
         baseline = self._metric("baseline").compute() if self.hparams["baseline"] else None
-        frames = self._gather_frames(self._test_frames)
+        frames = self._gather(self._test_frames)
+        poses = [row for part in self._gather(self._test_poses) for row in part]
         self._log_pooled("test", results["all"])
         if baseline is not None:
             self._log_pooled("test_baseline", baseline["all"])
@@ -493,17 +506,18 @@ class DTTDLitModule(pl.LightningModule):
         if baseline is not None:
             self.test_summary["baseline"] = to_builtin(baseline)
         if self.trainer.is_global_zero:
-            self._write_test_outputs(metric, results, per_instance, frames, baseline)
+            self._write_test_outputs(metric, results, per_instance, frames, baseline, poses)
 
-    def _gather_frames(self, frames: list[str]) -> list[str]:
+    def _gather(self, items: list) -> list:
+        """This rank's ``items`` (frame ids, pose rows) -> every rank's, in rank order."""
         if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
-            return frames
-        gathered: list[list[str] | None] = [None] * dist.get_world_size()
-        dist.all_gather_object(gathered, frames)
+            return items
+        gathered: list[list | None] = [None] * dist.get_world_size()
+        dist.all_gather_object(gathered, items)
         # Rank order, as PoseMetrics' cat states; all_gather_object has filled every slot.
-        return [f for part in cast("list[list[str]]", gathered) for f in part]
+        return [f for part in cast("list[list]", gathered) for f in part]
 
-    def _write_test_outputs(self, metric, results, per_instance, frames, baseline) -> None:
+    def _write_test_outputs(self, metric, results, per_instance, frames, baseline, poses) -> None:
         out_dir = Path(self.output_dir or self.trainer.default_root_dir) / "test"
         try:
             figure = metric.plot()[0]
@@ -521,12 +535,15 @@ class DTTDLitModule(pl.LightningModule):
         }
         if len(frames) != len(per_instance["obj_id"]):
             frames = None  # cannot pair frame ids with results (should not happen)
+        if len(poses) != len(per_instance["obj_id"]):
+            poses = None
         paths = write_test_outputs(
             out_dir,
             results=results,
             per_instance=per_instance,
             frames=frames,
             class_names=self.class_names,
+            poses=torch.stack(poses) if poses else None,
             baseline=baseline,
             run_info=run_info,
             figure=figure,
@@ -613,6 +630,9 @@ class DTTDLitModule(pl.LightningModule):
             "wandb_run_id": run_ids[0] if run_ids else None,
             "rng": _rng_state(),
             "nonfinite_skipped": int(self.nonfinite_skipped),
+            # for dttd.inference.PosePredictor: the classes' names and how inputs were prepared
+            "class_names": dict(self.class_names),
+            "inputs": dict(self.input_settings),
         }
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:

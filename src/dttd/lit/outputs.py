@@ -1,7 +1,8 @@
 """Test-stage outputs of a run (docs/ARCHITECTURE.md, "Run outputs").
 
 ``<run>/test/``: ``metrics.json`` (``PoseMetrics.compute()`` + the baseline + run info),
-``per_object.{md,csv,json}``, ``per_instance.csv``, ``accuracy_curve.png`` and
+``per_object.{md,csv,json}``, ``per_instance.csv``, ``poses.csv`` (each instance's predicted pose:
+``R`` row-major and ``t`` in metres, float32 values written exactly), ``accuracy_curve.png`` and
 ``comparison.md`` (model vs the centroid + identity baseline, side by side).
 """
 
@@ -127,11 +128,15 @@ def write_test_outputs(
     per_instance: Mapping[str, torch.Tensor],
     frames: Sequence[str] | None,
     class_names: Mapping[int, str],
+    poses: torch.Tensor | None = None,
     baseline: Mapping[str, Any] | None = None,
     run_info: Mapping[str, Any] | None = None,
     figure: Any = None,
 ) -> dict[str, Path]:
-    """Write the test-stage files into ``out_dir`` and return their paths by kind."""
+    """Write the test-stage files into ``out_dir`` and return their paths by kind.
+
+    ``poses (n, 12)``: each instance's predicted ``R`` (row-major) and ``t`` (m), in the order of
+    ``per_instance`` (None: no ``poses.csv``)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
@@ -177,6 +182,22 @@ def write_test_outputs(
                     *(f"{float(inst[k][i]):.{d}f}" for k, _, d in PER_INSTANCE_COLUMNS),
                 ]
             )
+
+    if poses is not None:
+        if len(poses) != n:
+            raise ValueError(f"{len(poses)} poses for {n} per-instance results")
+        paths["poses"] = out / "poses.csv"
+        pose_header = [f"r{i}{j}" for i in range(1, 4) for j in range(1, 4)] + ["tx", "ty", "tz"]
+        with open(paths["poses"], "w", newline="", encoding="utf-8") as f:
+            row_writer = csv.writer(f)
+            row_writer.writerow(["frame", "obj_id", "name", *pose_header])
+            for i, row in enumerate(poses.float().tolist()):
+                cls = int(inst["obj_id"][i])
+                # 9 significant digits give a float32 back exactly
+                row_writer.writerow(
+                    [frames[i] if frames is not None else "", cls,
+                     class_names.get(cls, str(cls)), *(f"{v:.9g}" for v in row)]
+                )  # fmt: skip
 
     if baseline is not None:
         paths["comparison"] = out / "comparison.md"

@@ -1,4 +1,5 @@
-"""Pose prediction on unlabeled frames in the DTTD-Mobile layout (no ``object_poses``).
+"""Pose prediction on unlabeled frames in the DTTD-Mobile layout (no ``object_poses``), with
+:class:`~dttd.inference.PosePredictor` (the test split's own preprocessing).
 
 Input: ``<frames_dir>/data/<frame>_{color.jpg,depth.png,label.png,meta.json}`` with ``meta``
 holding ``intrinsic`` and ``objects`` (ids on disk), ``<frames_dir>/objects/<name>/points.xyz``
@@ -18,12 +19,12 @@ from typing import Any
 
 import cv2
 import numpy as np
-import torch
-from torch.utils.data import default_collate
+from tqdm.auto import tqdm
 
 from dttd.data.checks import DatasetError, load_points_xyz, read_image
-from dttd.data.dttd_mobile import frame_paths, read_objectids
-from dttd.data.transforms import CropData, build_sample, crop_box, mask_bbox, subset_model_points
+from dttd.data.dttd_mobile import MM, frame_paths, read_objectids
+from dttd.inference.predictor import PosePredictor, PredictorError
+from dttd.utils.io import atomic_write_text
 
 __all__ = ["draw_overlay", "find_frames", "predict_frames"]
 
@@ -73,23 +74,17 @@ def draw_overlay(
     return cv2.cvtColor(canvas, cv2.COLOR_BGR2RGB)
 
 
-@torch.inference_mode()
 def predict_frames(
-    module,
+    predictor: PosePredictor,
     *,
     frames_dir: str | os.PathLike,
     frames_list: str | os.PathLike | None,
-    data_cfg: Mapping[str, Any],
     output_dir: str | os.PathLike,
     overlays: bool = True,
-    min_valid_pixels: int | None = None,
 ) -> dict[str, Any]:
-    """Predict every listed object of every frame; write ``poses.json`` (+ overlays).
-
-    ``module`` is a built DTTDLitModule with loaded weights; ``data_cfg`` gives the model's input
-    settings (``num_points``, ``crop_size``, ``num_model_points``, ``min_valid_pixels``).
-    Objects whose mask holds too few pixels with depth are listed with ``"skipped"``.
-    """
+    """Predict every listed object of every frame with ``predictor``; write ``poses.json``
+    (+ overlays). Objects whose mask holds too few pixels with depth are listed with
+    ``"skipped"`` and the reason."""
     root = Path(frames_dir)
     out = Path(output_dir)
     if not (root / "data").is_dir():
@@ -98,82 +93,38 @@ def predict_frames(
     if not frames:
         raise DatasetError(f"{root}: no frames (*_meta.json) found")
     names = read_objectids(root / "config" / "objectids.csv")
-    num_points, crop_size = int(data_cfg["num_points"]), int(data_cfg["crop_size"])
-    num_model = int(data_cfg.get("num_model_points", 500))
-    min_pixels = int(min_valid_pixels or data_cfg.get("min_valid_pixels", 50))
     full_points: dict[int, np.ndarray] = {}
-    module.eval()
-    net = module.net
-    device = next(net.parameters()).device
-    rng = np.random.default_rng(0)  # fixed: the same frames always give the same predictions
     results: dict[str, Any] = {}
     if overlays:
         (out / "overlays").mkdir(parents=True, exist_ok=True)
-    for frame in frames:
+    for frame in tqdm(frames, desc="frames", unit="frame", disable=len(frames) < 20):
         paths = frame_paths(root, frame)
         meta = json.loads(paths["meta"].read_text())
         K = np.asarray(meta["intrinsic"], dtype=np.float64)
         rgb = read_image(paths["color"], channels=3)
-        depth_m = read_image(paths["depth"], dtype=np.uint16).astype(np.float32) / 1000.0
+        depth = read_image(paths["depth"], dtype=np.uint16, channels=1)
         label = read_image(paths["label"])
-        samples, entries = [], []
-        for obj in meta["objects"]:
-            obj = int(obj)
-            entry: dict[str, Any] = {"id": obj, "name": names.get(obj, str(obj))}
+        masks = {int(obj): label == int(obj) for obj in meta["objects"]}
+        try:
+            poses = predictor(rgb, depth, masks, K, depth_scale=MM)
+        except PredictorError as err:
+            raise DatasetError(f"{paths['meta']}: {err}") from None
+        entries = []
+        for obj, pred in poses.items():
+            entry = pred.to_dict()
+            entry["name"] = names.get(obj, pred.name)  # the frames' own names
             entries.append(entry)
-            mask = label == obj
-            if int((mask & (depth_m > 0)).sum()) < min_pixels:
-                entry["skipped"] = "too few mask pixels with depth"
-                continue
-            if obj not in full_points:
-                full_points[obj] = load_points_xyz(root / "objects" / entry["name"] / "points.xyz")
-            r0, r1, c0, c1 = crop_box(mask_bbox(mask), *mask.shape)
-            crop = CropData(
-                rgb=rgb[r0:r1, c0:c1], depth_m=depth_m[r0:r1, c0:c1], mask=mask[r0:r1, c0:c1],
-                box=(r0, r1, c0, c1),
-            )  # fmt: skip
-            samples.append(
-                build_sample(
-                    crop,
-                    K=K,
-                    R=np.eye(3),  # no ground truth: a placeholder the network never reads
-                    t=np.zeros(3),
-                    obj_id=obj - 1,
-                    model_points=subset_model_points(full_points[obj], num_model, seed=obj),
-                    frame=frame,
-                    num_points=num_points,
-                    crop_size=crop_size,
-                    rng=rng,
-                )
-            )
-            entry["_index"] = len(samples) - 1
-        if samples:
-            batch = default_collate(samples)
-            out_net = net(
-                batch["rgb"].to(device),
-                batch["points"].to(device),
-                batch["choose"].to(device),
-                batch["obj_id"].to(device),
-            )
-            R, t, conf = net.select_pose(out_net)
-            for entry in entries:
-                i = entry.pop("_index", None)
-                if i is None:
-                    continue
-                pose = np.eye(4)
-                pose[:3, :3], pose[:3, 3] = R[i].double().cpu().numpy(), t[i].double().cpu().numpy()
-                entry.update(
-                    R=pose[:3, :3].tolist(),
-                    t=pose[:3, 3].tolist(),
-                    pose=pose.tolist(),
-                    confidence=float(conf[i]),
-                )
         results[frame] = entries
         if overlays:
             drawn = [e for e in entries if "R" in e]
+            for e in drawn:
+                if e["id"] not in full_points:
+                    full_points[e["id"]] = load_points_xyz(
+                        root / "objects" / e["name"] / "points.xyz"
+                    )
             image = draw_overlay(rgb, K, drawn, full_points)
             target = out / "overlays" / f"{frame.replace('/', '__')}.png"
             cv2.imwrite(str(target), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
     out.mkdir(parents=True, exist_ok=True)
-    (out / "poses.json").write_text(json.dumps(results, indent=2) + "\n")
+    atomic_write_text(out / "poses.json", json.dumps(results, indent=2) + "\n")
     return {"frames": len(frames), "poses": str(out / "poses.json"), "results": results}

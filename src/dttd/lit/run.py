@@ -368,15 +368,15 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     output_dir, resolved = _prepare_run(cfg, EvalConfig)
     result: dict[str, Any] = {"output_dir": str(output_dir)}
     if cfg.get("frames_dir"):
+        from dttd.inference.predictor import PosePredictor, input_settings
         from dttd.lit.predict import predict_frames
 
         module = load_module(ckpt_path, checkpoint)
-        module.output_dir = output_dir
+        predictor = PosePredictor.from_module(module, input_settings(checkpoint, ckpt_path))
         result["predictions"] = predict_frames(
-            module,
+            predictor,
             frames_dir=cfg.frames_dir,
             frames_list=cfg.frames_list,
-            data_cfg=cfg.data,
             output_dir=output_dir / "predictions",
             overlays=bool(cfg.overlays),
         )

@@ -37,7 +37,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dttd.geometry import matrix_to_quaternion
+from dttd.geometry import lower_median, matrix_to_quaternion
 from dttd.models.contract import select_pose
 from dttd.models.heads import ClassHead, PoseHeads, SymmetryCopies
 from dttd.models.refiner import PoseRefiner
@@ -137,7 +137,15 @@ class DenseFusion(SymmetryCopies, nn.Module):
             )
         # Saved with the weights, so a resumed or evaluated checkpoint refines as it was trained.
         self.register_buffer("refine_active", torch.tensor(False))
+        # forward reads a plain bool mirror of the buffer: a tensor's value is not known while
+        # torch.export traces the graph (dttd.inference.export)
+        self.refining = False
         self._register_load_state_dict_pre_hook(self._not_refining_if_absent)
+        self.register_load_state_dict_post_hook(DenseFusion._mirror_refine_flag)
+
+    @staticmethod
+    def _mirror_refine_flag(module, incompatible_keys) -> None:
+        module.refining = bool(module.refine_active)
 
     @staticmethod
     def _not_refining_if_absent(state_dict, prefix, *args) -> None:
@@ -149,6 +157,7 @@ class DenseFusion(SymmetryCopies, nn.Module):
         if self.refiner is None:
             raise RuntimeError("start_refinement needs a network built with refine_iterations > 0")
         self.refine_active.fill_(True)
+        self.refining = True
         self.train(self.training)
 
     def _estimator_modules(self) -> list[nn.Module]:
@@ -185,9 +194,7 @@ class DenseFusion(SymmetryCopies, nn.Module):
             colour, rgb_global = self.rgb(rgb, choose, with_global=True)
         else:
             colour = self.rgb(rgb, choose)
-        geo_in = (
-            points - points.median(dim=1, keepdim=True).values if self.center_points else points
-        )
+        geo_in = points - lower_median(points, 1) if self.center_points else points
         geo_1 = F.relu(self.point_conv1(geo_in))
         col_1 = F.relu(self.colour_conv1(colour.to(geo_1.dtype)))
         geo_2, col_2 = F.relu(self.point_conv2(geo_1)), F.relu(self.colour_conv2(col_1))
@@ -209,7 +216,7 @@ class DenseFusion(SymmetryCopies, nn.Module):
             )
             logits = self.symmetry_head(pooled[:, None], obj_id)[:, 0].float()
             out.update(self._classify_copy(logits, out, obj_id))
-        if self.refiner is not None and bool(self.refine_active):
+        if self.refiner is not None and self.refining:
             out = self._refine(out, points, colour, obj_id)
         return out
 

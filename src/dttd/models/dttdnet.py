@@ -13,7 +13,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from dttd.geometry import matrix_to_quaternion, point_moments
+from dttd.geometry import lower_median, matrix_to_quaternion, point_moments
 from dttd.models.contract import full_model_config, select_pose
 from dttd.models.fusion import ModalityFusion, PointwiseFusion
 from dttd.models.gff import GlobalFilter
@@ -273,9 +273,7 @@ class DTTDNet(SymmetryCopies, nn.Module):
             rgb_feat, rgb_global = self.rgb(rgb, choose, with_global=True)
         else:
             rgb_feat = self.rgb(rgb, choose)
-        geo_in = (
-            points - points.median(dim=1, keepdim=True).values if self.center_points else points
-        )
+        geo_in = points - lower_median(points, 1) if self.center_points else points
         geo, recon = self.geometry(geo_in)
         if self.gff is not None:
             geo = self.gff(geo)

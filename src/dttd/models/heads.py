@@ -266,7 +266,11 @@ class PoseHeads(nn.Module):
             raise ValueError(
                 f"obj_id must be (B,) = ({features.shape[0]},), got {tuple(obj_id.shape)}"
             )
-        if obj_id.numel() and (int(obj_id.min()) < 0 or int(obj_id.max()) >= self.num_classes):
+        if (  # a data-dependent check: not in an exported graph (its callers check the ids)
+            not torch.compiler.is_exporting()
+            and obj_id.numel()
+            and (int(obj_id.min()) < 0 or int(obj_id.max()) >= self.num_classes)
+        ):
             raise ValueError(f"obj_id outside [0, {self.num_classes}): {obj_id.tolist()}")
         raw = self.conv_r(features, obj_id).float()
         if self.rotation_repr == "6d":
