@@ -29,6 +29,9 @@ data:
     num_val_frames: 40
     num_test_frames: 60
 
+optim:
+  cosine_over: steps        # epoch-bound jobs (the measured sweep's schedule, so its job keys)
+
 trainer:
   max_epochs: 3
   max_time: "00:00:20:00"   # safety net only (3 epochs take 2-4 min): the test stage always runs

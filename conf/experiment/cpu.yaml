@@ -36,15 +36,16 @@ optim:
   # fired after 2-3 epochs on this data and then all but stopped learning: off (a margin no run
   # reaches); the cosine schedule decays the rate instead.
   decay_margin: 1.0e-6
-  # Not `cosine_over: budget`: on a slowed machine, annealing within the 13 minutes cost more
-  # than the unfinished step schedule does (README, the recipe's notes).
-  cosine_over: steps
+  # The cosine runs over whichever of the epochs and the 13 minutes ends first, so every
+  # machine ends its budget annealed: one with native bf16 makes more epochs in the same minutes
+  # (README, "What the main job does").
+  cosine_over: budget
   # DenseFusion's refiner (model.refine_iterations > 0) starts once the mean validation ADD(S)
   # is below this: the release's 0.013 m is far below what this scale reaches.
   refine_margin: 0.05
 
 trainer:
-  max_epochs: 8
-  max_time: "00:00:13:00"   # safety net on top of the epochs: the test stage always runs
+  max_epochs: 16
+  max_time: "00:00:13:00"   # the budget: the test stage always runs after it
   precision: auto           # bf16 autocast where the CPU has native bf16 (AMX, AVX512-BF16), else fp32
   log_every_n_steps: 20

@@ -114,3 +114,35 @@ def test_export_cli_writes_onnx_and_a_torch_export_program(tiny_data_dir, tmp_pa
         cwd=REPO, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert missing.returncode == 1 and "no such checkpoint file" in missing.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("overrides", [("model=m8p4", "+gff=true"), ("model=densefusion",)])
+def test_onnx_export_matches_torch_eager_at_the_paper_preset(overrides, tmp_path):
+    """The paper's widths (N = 1000 points, 160-px crops), random weights: the export's own
+    check (onnxruntime against eager on 3 objects) and a second batch here."""
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from dttd.inference.export import export_onnx
+    from dttd.models import full_model_config
+
+    cfg = compose_config(["experiment=paper", *overrides], tmp_path / "cfg", tmp_path / "data")
+    model_cfg = full_model_config(OmegaConf.to_container(cfg.model, resolve=True))
+    net = instantiate(model_cfg, num_classes=21, _convert_="all").eval()
+    N, S = int(cfg.data.num_points), int(cfg.data.crop_size)
+    settings = {"num_points": N, "crop_size": S, "min_valid_pixels": 50, "seed": 0,
+                "class_names": {k: f"object {k}" for k in range(21)}}  # fmt: skip
+    result = export_onnx(net, settings, tmp_path / "paper.onnx")
+    assert result["rotation_deg"] <= 0.01 and result["translation_m"] <= 1e-4
+    runner, _ = onnx_runner(tmp_path / "paper.onnx")
+    args = example_inputs(2, N, S, 21, seed=7)
+    import torch
+
+    from dttd.inference.export import PoseGraph
+
+    with torch.no_grad():
+        R_ref, t_ref, _ = PoseGraph(net)(*args)
+    R, t, _ = runner(*(a.numpy() for a in args))
+    rot, trans = pose_parity(R, t, R_ref, t_ref)
+    assert rot <= 0.01 and trans <= 1e-4, (rot, trans)

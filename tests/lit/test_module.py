@@ -49,6 +49,7 @@ def test_tiny_run_writes_the_documented_outputs(tiny_cfg, tmp_path):
         "per_object.csv",
         "per_object.json",
         "per_instance.csv",
+        "poses.csv",
         "accuracy_curve.png",
         "comparison.md",
     ):

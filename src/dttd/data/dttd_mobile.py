@@ -248,7 +248,10 @@ def read_objectids(path: str | os.PathLike) -> dict[int, str]:
     return out
 
 
-def _read_meta(path: Path) -> dict:
+def read_meta(path: Path, require_poses: bool = True) -> dict:
+    """A frame's meta JSON, checked (``objects`` integer ids, ``intrinsic`` a valid camera
+    matrix, also as ``meta["K"]``; ``object_poses`` a mapping unless ``require_poses=False``,
+    for frames without ground truth); a :class:`DatasetError` names the file and the problem."""
     try:
         meta = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -257,14 +260,16 @@ def _read_meta(path: Path) -> dict:
         raise DatasetError(f"{path}: unreadable or truncated meta JSON ({e})") from None
     if not isinstance(meta, dict):
         raise DatasetError(f"{path}: meta JSON is a {type(meta).__name__}, expected an object")
-    for key in ("objects", "object_poses", "intrinsic"):
+    for key in (
+        ("objects", "object_poses", "intrinsic") if require_poses else ("objects", "intrinsic")
+    ):
         if key not in meta:
             raise DatasetError(f"{path}: meta has no '{key}'")
     objects = meta["objects"]
     if not isinstance(objects, list) or not all(_is_int_id(i) for i in objects):
         raise DatasetError(f"{path}: 'objects' must be a list of integer ids, got {objects!r:.200}")
     meta["objects"] = [int(i) for i in objects]
-    if not isinstance(meta["object_poses"], dict):
+    if require_poses and not isinstance(meta["object_poses"], dict):
         raise DatasetError(f"{path}: 'object_poses' must map ids to 4x4 poses")
     K = _matrix(meta["intrinsic"], path, "'intrinsic'")
     if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
@@ -366,7 +371,7 @@ class DTTDMobileDataset(InstanceDataset):
                 f"{self.split_file}: line {position + 1} names frame {frame!r} but "
                 f"{paths['meta']} is missing"
             )
-        meta = _read_meta(paths["meta"])
+        meta = read_meta(paths["meta"])
         label = read_image(paths["label"], channels=1)
         if label.dtype not in (np.uint8, np.uint16):
             raise DatasetError(f"{paths['label']}: expected uint16 object ids, got {label.dtype}")

@@ -22,7 +22,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from dttd.data.checks import DatasetError, load_points_xyz, read_image
-from dttd.data.dttd_mobile import MM, frame_paths, read_objectids
+from dttd.data.dttd_mobile import MM, frame_paths, read_meta, read_objectids
 from dttd.inference.predictor import PosePredictor, PredictorError
 from dttd.utils.io import atomic_write_text
 
@@ -99,8 +99,8 @@ def predict_frames(
         (out / "overlays").mkdir(parents=True, exist_ok=True)
     for frame in tqdm(frames, desc="frames", unit="frame", disable=len(frames) < 20):
         paths = frame_paths(root, frame)
-        meta = json.loads(paths["meta"].read_text())
-        K = np.asarray(meta["intrinsic"], dtype=np.float64)
+        meta = read_meta(paths["meta"], require_poses=False)
+        K = meta["K"]
         rgb = read_image(paths["color"], channels=3)
         depth = read_image(paths["depth"], dtype=np.uint16, channels=1)
         label = read_image(paths["label"])
