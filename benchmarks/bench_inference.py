@@ -10,8 +10,9 @@ per second and seconds per object:
 * ``frame x3``: the same frame in one batched forward (what ``PosePredictor`` does).
 
 Routes: torch eager fp32 (the reference: ratio 1.00), torch eager with bf16 autocast (only where
-this CPU has native bf16: AMX or AVX512-BF16), ``torch.compile`` (inductor, fp32; its compile
-time in the note), and onnxruntime fp32 on the exported ONNX file. Every route of a case is
+this CPU has native bf16: AMX or AVX512-BF16), ``torch.compile`` (inductor, fp32, and with bf16
+autocast where native; the compile time in the note), and onnxruntime fp32 on the exported ONNX
+file (its threads do not spin between runs, which would slow the interleaved reference). Every route of a case is
 timed interleaved with the reference (ref, route, ref, route, ...) so that drifting machine load
 hits both alike; medians over the repeats. The paper reports 17.2 ms per object (58 objects/s)
 on an RTX A6000; that figure is in the notes for scale, it is not measured here.
@@ -93,21 +94,24 @@ def _routes(graph, N: int, S: int, quick: bool) -> dict:
                 return graph(*args)
 
         routes["torch eager bf16"] = (bf16, "autocast")
-    try:
-        compiled = torch.compile(graph, dynamic=False)
-        t0 = time.perf_counter()
-        with torch.inference_mode():
+    for bf16 in (False, True) if cpu_has_native_bf16() else (False,):
+        name = "torch.compile bf16" if bf16 else "torch.compile"
+        try:
+            torch._dynamo.reset()
+            compiled = torch.compile(graph, dynamic=False)
+
+            def run_compiled(*args, compiled=compiled, bf16=bf16):
+                with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16, enabled=bf16):
+                    return compiled(*args)
+
+            t0 = time.perf_counter()
             for B in (1, FRAME_OBJECTS):
-                compiled(*example_inputs(B, N, S, CLASSES))
-        note = f"compiled in {time.perf_counter() - t0:.0f} s (inductor, fp32)"
-
-        def run_compiled(*args):
-            with torch.inference_mode():
-                return compiled(*args)
-
-        routes["torch.compile"] = (run_compiled, note)
-    except Exception as err:  # no compiler, an unsupported op: say so, keep the other routes
-        routes["torch.compile"] = (None, f"failed: {type(err).__name__}: {str(err)[:80]}")
+                run_compiled(*example_inputs(B, N, S, CLASSES))
+            kind = "bf16 autocast" if bf16 else "fp32"
+            note = f"compiled in {time.perf_counter() - t0:.0f} s (inductor, {kind})"
+            routes[name] = (run_compiled, note)
+        except Exception as err:  # no compiler, an unsupported op: say so, keep the others
+            routes[name] = (None, f"failed: {type(err).__name__}: {str(err)[:80]}")
     try:
         import onnxruntime as ort
 
@@ -116,14 +120,21 @@ def _routes(graph, N: int, S: int, quick: bool) -> dict:
         tmp = Path(tempfile.mkdtemp()) / "graph.onnx"
         settings = {"num_points": N, "crop_size": S, "min_valid_pixels": 1, "seed": 0,
                     "class_names": {k: str(k) for k in range(CLASSES)}}  # fmt: skip
-        export_onnx(graph.net, settings, tmp)
-        session = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
+        parity = export_onnx(graph.net, settings, tmp)
+        options = ort.SessionOptions()
+        # no busy-waiting threads after a run: they would slow the interleaved torch calls
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        session = ort.InferenceSession(str(tmp), options, providers=["CPUExecutionProvider"])
 
         def onnx(*args):
             names = ("rgb", "points", "choose", "obj_id")
             return session.run(None, {k: a.numpy() for k, a in zip(names, args, strict=True)})
 
-        routes["onnxruntime fp32"] = (onnx, f"onnxruntime {ort.__version__}")
+        routes["onnxruntime fp32"] = (
+            onnx,
+            f"onnxruntime {ort.__version__}, vs eager: {parity['rotation_deg']:.1e} deg, "
+            f"{parity['translation_m'] * 1000:.1e} mm",
+        )
     except Exception as err:
         routes["onnxruntime fp32"] = (None, f"failed: {type(err).__name__}: {str(err)[:80]}")
     return routes

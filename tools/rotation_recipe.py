@@ -11,8 +11,10 @@ run as a Markdown table and writes it to ``<out>/summary.md``.
 
 Each run takes as long as the main job (about 15 minutes on 2 cores), so the whole list takes
 hours; ``--set`` adds overrides to every variant (e.g. ``--set data.root=PATH``). The README's
-table was measured with 8 full epochs, ``--set trainer.max_time=00:00:40:00`` (the CPU preset's
-13-minute limit stops a run earlier on a loaded machine).
+table up to the appearance copy classifier was measured with the earlier schedule, 8 full
+epochs by steps: ``--set trainer.max_epochs=8 optim.cosine_over=steps
+trainer.max_time=00:00:40:00`` (a 13-minute limit stops a run earlier on a loaded machine);
+``recipe-budget`` is the shipped recipe with that schedule.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ VARIANTS: dict[str, list[str]] = {
     "recipe+sym_weight0.3": ["loss.symmetry_weight=0.3"],
     "recipe+texture_copy": ["model.copy_classifier=texture"],
     "recipe-head_context": ["model.head_context=false"],
+    "recipe-budget": ["trainer.max_epochs=8", "optim.cosine_over=steps"],
     "recipe+point_moments": ["model.point_moments=true"],
     "recipe-head_norm": ["model.head_norm=false"],
     "recipe-appearance_copy": ["model.copy_classifier=pooled"],

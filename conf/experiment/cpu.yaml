@@ -37,7 +37,7 @@ optim:
   # reaches); the cosine schedule decays the rate instead.
   decay_margin: 1.0e-6
   # The cosine runs over whichever of the epochs and the 13 minutes ends first, so every
-  # machine ends its budget annealed: one with native bf16 makes more epochs in the same minutes
+  # machine ends its budget annealed and a faster one makes more epochs in the same minutes
   # (README, "What the main job does").
   cosine_over: budget
   # DenseFusion's refiner (model.refine_iterations > 0) starts once the mean validation ADD(S)

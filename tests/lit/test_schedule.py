@@ -93,6 +93,7 @@ def _trainer(value, sched, epoch=0):
         callback_metrics={"val/add_mean": torch.tensor(value)},
         lr_scheduler_configs=[SimpleNamespace(scheduler=sched)],
         current_epoch=epoch,
+        is_global_zero=True,
     )
 
 
