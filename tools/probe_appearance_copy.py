@@ -12,6 +12,7 @@ rotation error, per family and pooled. Nothing is written into the run.
 ``--pose gt`` replaces the raw pose by the ground truth's canonical copy (what a perfect raw pose
 would be) for training and testing: how far the colours alone go once the geometry is right.
 ``--cache FILE`` keeps the collected instances (the slow part) for the next call.
+``--points``, ``--width``, ``--frequencies``: the probe's field (the shipped field's defaults).
 
     python tools/probe_appearance_copy.py <run>/checkpoints/last.ckpt [--steps 1250] [--pose gt]
 """
@@ -71,11 +72,13 @@ def collect(module, loader, limit: int) -> dict[str, torch.Tensor]:
     return {k: torch.cat(v) for k, v in rows.items()}
 
 
-def train_probe(net, data, steps: int, batch: int, symmetry_weight: float, seed: int):
+def train_probe(
+    net, data, steps: int, batch: int, symmetry_weight: float, seed: int, **field_options
+):
     from dttd.models.heads import AppearanceCopyClassifier
 
     torch.manual_seed(seed)
-    probe = AppearanceCopyClassifier(net.num_classes)
+    probe = AppearanceCopyClassifier(net.num_classes, **field_options)
     opt = torch.optim.AdamW(probe.parameters(), lr=1e-3, weight_decay=0.0)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps, eta_min=1e-5)
     n = len(data["obj"])
@@ -122,6 +125,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pose", choices=("network", "gt"), default="network")
     ap.add_argument("--cache", type=Path, default=None)
+    ap.add_argument("--points", type=int, default=32, help="points that vote (of N)")
+    ap.add_argument("--width", type=int, default=32, help="the colour field's hidden width")
+    ap.add_argument("--frequencies", type=int, default=5, help="Fourier octaves")
     args = ap.parse_args()
     module, dm, loader, cfg = load_for_scoring(args.ckpt, args.split, augment=False)
     dm.setup("fit")  # the probe trains on the training split
@@ -141,7 +147,9 @@ def main() -> None:
             data["R_raw"], data["t_raw"] = data["R_canon"], data["t_canon"]
     weight = float(cfg.loss.get("symmetry_weight", 0.02))
     print(f"training the probe on {len(train['obj'])} instances: {args.steps} steps x {args.batch}")
-    probe = train_probe(net, train, args.steps, args.batch, weight, args.seed)
+    field = {"points": args.points, "width": args.width, "frequencies": args.frequencies}
+    print(f"colour field: {field}")
+    probe = train_probe(net, train, args.steps, args.batch, weight, args.seed, **field)
     decisions = {"network": held["net_copy"], "probe": decide(probe, net, held)}
     options = metric_options(dm)
     results = {}
