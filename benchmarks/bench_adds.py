@@ -31,7 +31,7 @@ from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import PeakMemory, Row, format_table
+from common import PeakMemory, Row, format_table, iqr
 from dttd.metrics.functional import adds
 
 NUM_INSTANCES = 1239
@@ -99,13 +99,6 @@ def _interleaved(methods: dict, repeats: int) -> dict[str, list[float]]:
     return times
 
 
-def _iqr(x: list[float]) -> float:
-    if len(x) >= 4:
-        q = statistics.quantiles(x, n=4)
-        return q[2] - q[0]
-    return max(x) - min(x)
-
-
 def _first_calls(methods: dict) -> tuple[dict, dict]:
     """Each method's values and peak RSS growth (MiB), from its first call: later calls reuse
     memory the allocator kept, so their growth reads near zero."""
@@ -135,7 +128,7 @@ def _rows(methods, reference_name, repeats, label, case_note) -> list[Row]:
                 benchmark="adds",
                 case=f"{name} [{label}]",
                 median=median,
-                spread=_iqr(times[name]),
+                spread=iqr(times[name]),
                 repeats=repeats,
                 peak_mem_mb=peaks[name],
                 ratio=ref_median / median,

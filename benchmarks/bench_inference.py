@@ -39,7 +39,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 import dttd.lit.config  # noqa: F401  (registers the schemas and resolvers)
-from common import Row, format_table
+from common import Row, format_table, iqr
 from dttd.inference.export import PoseGraph, example_inputs
 from dttd.models import full_model_config, model_label
 from dttd.utils.hardware import cpu_has_native_bf16, describe_cpu
@@ -188,7 +188,7 @@ def run(quick: bool = False, presets: tuple[str, ...] = ("cpu", "paper")) -> lis
                 extra = (f"{1 / per:.1f} objects/s (paper, A6000: {1000 / PAPER_MS_PER_OBJECT:.0f});"
                          f" {rate:.1f} GFLOP/s = {100 * rate / gflops:.0f} % of fp32 GEMM")  # fmt: skip
                 rows.append(Row(
-                    "inference", name, per, _spread(times[-1]), unit="s/object",
+                    "inference", name, per, iqr(times[-1]), unit="s/object",
                     repeats=repeats, ratio=ref / per, note="; ".join(x for x in (extra, note) if x),
                 ))  # fmt: skip
         rows.append(Row("inference", f"{preset} {label}: forward FLOPs per object", flops / 1e9,
@@ -196,13 +196,6 @@ def run(quick: bool = False, presets: tuple[str, ...] = ("cpu", "paper")) -> lis
     rows.append(Row("inference", "fp32 GEMM 2048^3 (this run)", gflops, unit="GFLOP/s",
                     note=f"{describe_cpu()}, {torch.get_num_threads()} threads"))  # fmt: skip
     return rows
-
-
-def _spread(values: list[float]) -> float:
-    if len(values) < 4:
-        return max(values) - min(values)
-    q = statistics.quantiles(values, n=4)
-    return q[2] - q[0]
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 import dttd.lit.config  # noqa: F401  (registers the schemas and resolvers)
-from common import Row, format_table
+from common import Row, format_table, iqr
 from dttd.data.sample import random_batch
 from dttd.models import PoseLoss, full_model_config, model_label
 from dttd.utils.hardware import cpu_has_native_bf16, describe_cpu
@@ -119,13 +119,6 @@ def _interleaved(fns: list, repeats: int) -> list[list[float]]:
     return times
 
 
-def _iqr(values: list[float]) -> float:
-    if len(values) < 4:
-        return max(values) - min(values)
-    q = statistics.quantiles(values, n=4)
-    return q[2] - q[0]
-
-
 def run(quick: bool = False) -> list[Row]:
     torch.manual_seed(0)
     rows: list[Row] = []
@@ -160,7 +153,7 @@ def run(quick: bool = False) -> list[Row]:
                     params = sum(p.numel() for p in net.parameters())
                     rows.append(Row(
                         "models", f"{preset} {model_label(model_cfg)} {case}{' bf16' if bf16 else ''}",
-                        per, _iqr(t) / B, unit="s/sample", repeats=repeats, ratio=ref / per,
+                        per, iqr(t) / B, unit="s/sample", repeats=repeats, ratio=ref / per,
                         note=f"B={B} N={N} S={S}, {params:,} params",
                     ))  # fmt: skip
     rows[0].note += f"; {describe_cpu()}, {torch.get_num_threads()} threads"

@@ -37,6 +37,14 @@ class Row:
         return asdict(self)
 
 
+def iqr(values: list[float]) -> float:
+    """Interquartile range of repeated timings (the full range below 4 values)."""
+    if len(values) < 4:
+        return max(values) - min(values)
+    q = statistics.quantiles(values, n=4)
+    return q[2] - q[0]
+
+
 def time_repeated(
     fn: Callable[[], object], repeats: int = 5, warmup: int = 1
 ) -> tuple[float, float, list[float]]:
@@ -49,12 +57,7 @@ def time_repeated(
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    if len(times) >= 4:
-        q = statistics.quantiles(times, n=4)
-        iqr = q[2] - q[0]
-    else:
-        iqr = max(times) - min(times)
-    return statistics.median(times), iqr, times
+    return statistics.median(times), iqr(times), times
 
 
 class PeakMemory:

@@ -27,6 +27,7 @@ quantisation and a Core ML conversion.
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -37,13 +38,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from dttd.inference.predictor import (
-    PredictorError,
-    Runner,
-    input_settings,
-    settings_from_json,
-    settings_json,
-)
+from dttd.inference.predictor import PredictorError, Runner, load_trained
 
 __all__ = [
     "FORMATS",
@@ -109,19 +104,30 @@ def pose_parity(R_a, t_a, R_b, t_b) -> tuple[float, float]:
 
 
 def _load(ckpt_path: str | Path) -> tuple[nn.Module, dict[str, Any]]:
-    from dttd.lit.checkpoint import load_module, read_checkpoint
+    from dttd.models.contract import model_label
 
-    checkpoint = read_checkpoint(ckpt_path)
-    module = load_module(ckpt_path, checkpoint)
-    settings = input_settings(checkpoint, ckpt_path)
-    settings["model"] = _label(checkpoint["hyper_parameters"]["net"])
+    module, settings = load_trained(ckpt_path)
+    settings["model"] = model_label(dict(module.hparams["net"]))
     return module.net.eval(), settings
 
 
-def _label(net_cfg: Mapping[str, Any]) -> str:
-    from dttd.models.contract import model_label
+def settings_json(settings: Mapping[str, Any]) -> str:
+    """The settings as the JSON an exported file carries in its metadata."""
+    return json.dumps({**settings, "class_names": {str(k): v for k, v in
+                                                   settings["class_names"].items()}})  # fmt: skip
 
-    return model_label(dict(net_cfg))
+
+def settings_from_json(text: str, where: str | Path) -> dict[str, Any]:
+    try:
+        raw = json.loads(text)
+        raw["class_names"] = {int(k): str(v) for k, v in raw["class_names"].items()}
+        for key in ("num_points", "crop_size", "min_valid_pixels", "seed"):
+            raw[key] = int(raw[key])
+    except (ValueError, KeyError, TypeError, AttributeError) as err:
+        raise PredictorError(
+            f"{where}: unreadable predictor settings in the metadata ({err!r})"
+        ) from None
+    return raw
 
 
 def export_onnx(

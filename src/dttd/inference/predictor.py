@@ -15,7 +15,6 @@ too.
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -136,11 +135,8 @@ class PosePredictor:
         cls, path: str | Path, device: str | torch.device = "cpu", seed: int | None = None
     ) -> PosePredictor:
         """The network of a training checkpoint, in eval mode on ``device``."""
-        from dttd.lit.checkpoint import load_module, read_checkpoint
-
-        checkpoint = read_checkpoint(path)
-        module = load_module(path, checkpoint)
-        return cls.from_module(module, input_settings(checkpoint, path), device, seed)
+        module, settings = load_trained(path)
+        return cls.from_module(module, settings, device, seed)
 
     @classmethod
     def from_module(
@@ -212,13 +208,12 @@ class PosePredictor:
         """
         rgb, depth_m, K = self._check_frame(rgb, depth, K, depth_scale)
         mask_by_id = self._masks(masks, rgb.shape[:2])
-        self._check_depth_unit(depth, depth_m, mask_by_id)
+        has_depth = (depth_m > 0) & np.isfinite(depth_m)  # (H, W): pixels with a measurement
+        self._check_depth_unit(depth, depth_m, has_depth, mask_by_id)
         results: dict[int, ObjectPose] = {}
-        inputs: list[tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
-        counts: dict[int, int] = {}
+        inputs: list[tuple[int, int, tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
         for obj, mask in mask_by_id.items():
-            valid = mask & (depth_m > 0) & np.isfinite(depth_m)
-            counts[obj] = n_valid = int(np.count_nonzero(valid))
+            n_valid = int(np.count_nonzero(mask & has_depth))
             if n_valid < self.min_valid_pixels:
                 results[obj] = ObjectPose(
                     obj, self.class_names[obj - 1], None, None, n_valid,
@@ -228,20 +223,22 @@ class PosePredictor:
                 continue
             sampler = rng if rng is not None else np.random.default_rng([self.seed, obj])
             crop = instance_crop(rgb, depth_m, mask)
-            inputs.append((obj, network_inputs(crop, K, self.num_points, self.crop_size, sampler)))
+            inputs.append(
+                (obj, n_valid, network_inputs(crop, K, self.num_points, self.crop_size, sampler))
+            )
         if inputs:
             batch = (
-                np.stack([normalize_rgb(resized) for _, (_, _, resized) in inputs]),
-                np.stack([pts for _, (pts, _, _) in inputs]),
-                np.stack([choose for _, (_, choose, _) in inputs]),
-                np.asarray([obj - 1 for obj, _ in inputs], dtype=np.int64),
+                np.stack([normalize_rgb(resized) for _, _, (_, _, resized) in inputs]),
+                np.stack([pts for _, _, (pts, _, _) in inputs]),
+                np.stack([choose for _, _, (_, choose, _) in inputs]),
+                np.asarray([obj - 1 for obj, _, _ in inputs], dtype=np.int64),
             )
             R, t, conf = self.runner(*batch)
-            for i, (obj, _) in enumerate(inputs):
+            for i, (obj, n_valid, _) in enumerate(inputs):
                 pose = np.eye(4)
                 pose[:3, :3], pose[:3, 3] = R[i], t[i]
                 results[obj] = ObjectPose(
-                    obj, self.class_names[obj - 1], pose, float(conf[i]), counts[obj]
+                    obj, self.class_names[obj - 1], pose, float(conf[i]), n_valid
                 )
         return {obj: results[obj] for obj in mask_by_id}  # mask order
 
@@ -321,11 +318,13 @@ class PosePredictor:
         return obj
 
     @staticmethod
-    def _check_depth_unit(raw: np.ndarray, depth_m: np.ndarray, masks: Mapping) -> None:
+    def _check_depth_unit(
+        raw: np.ndarray, depth_m: np.ndarray, has_depth: np.ndarray, masks: Mapping
+    ) -> None:
         if not masks:
             return
         under = np.logical_or.reduce(list(masks.values()))
-        d = depth_m[under & (depth_m > 0) & np.isfinite(depth_m)]
+        d = depth_m[under & has_depth]
         if d.size == 0:
             return
         median = float(np.median(d))
@@ -340,6 +339,17 @@ class PosePredictor:
                 f"depth: the median under the masks is {median:.4g} m; float depth must be in "
                 "metres (millimetres given as float? divide by 1000, or pass uint16)"
             )
+
+
+def load_trained(
+    path: str | Path, checkpoint: dict[str, Any] | None = None
+) -> tuple[Any, dict[str, Any]]:
+    """A checkpoint's trained module (:func:`dttd.lit.checkpoint.load_module`) and its
+    :func:`input_settings`; ``checkpoint``: the file's content when the caller has read it."""
+    from dttd.lit.checkpoint import load_module, read_checkpoint
+
+    checkpoint = read_checkpoint(path) if checkpoint is None else checkpoint
+    return load_module(path, checkpoint), input_settings(checkpoint, path)
 
 
 def input_settings(checkpoint: Mapping[str, Any], path: str | Path) -> dict[str, Any]:
@@ -370,22 +380,3 @@ def input_settings(checkpoint: Mapping[str, Any], path: str | Path) -> dict[str,
     if set(names) != set(range(num_classes)):
         names = {k: names.get(k, f"class {k}") for k in range(num_classes)}
     return {**inputs, "class_names": names}
-
-
-def settings_json(settings: Mapping[str, Any]) -> str:
-    """The settings as the JSON an exported file carries in its metadata."""
-    return json.dumps({**settings, "class_names": {str(k): v for k, v in
-                                                   settings["class_names"].items()}})  # fmt: skip
-
-
-def settings_from_json(text: str, where: str | Path) -> dict[str, Any]:
-    try:
-        raw = json.loads(text)
-        raw["class_names"] = {int(k): str(v) for k, v in raw["class_names"].items()}
-        for key in ("num_points", "crop_size", "min_valid_pixels", "seed"):
-            raw[key] = int(raw[key])
-    except (ValueError, KeyError, TypeError, AttributeError) as err:
-        raise PredictorError(
-            f"{where}: unreadable predictor settings in the metadata ({err!r})"
-        ) from None
-    return raw

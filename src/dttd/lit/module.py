@@ -110,6 +110,10 @@ def _set_rng_state(state: Mapping[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
+#: Loss terms PoseLoss reports only when the configuration has them (logged as train/loss_<name>).
+OPTIONAL_LOSS_PARTS = ("coords", "symmetry", "appearance", "refine")
+
+
 class DTTDLitModule(pl.LightningModule):
     """Trains and evaluates one pose network.
 
@@ -319,11 +323,7 @@ class DTTDLitModule(pl.LightningModule):
         out = self(batch)
         parts = self._loss(out, batch)
         bs = int(batch["obj_id"].shape[0])
-        keys = [
-            k
-            for k in ("loss", "add", "chamfer", "coords", "symmetry", "appearance", "refine")
-            if k in parts
-        ]
+        keys = [k for k in ("loss", "add", "chamfer", *OPTIONAL_LOSS_PARTS) if k in parts]
         finite = torch.isfinite(torch.stack([parts[k].detach().float() for k in keys])).tolist()
         bad = [k for k, ok in zip(keys, finite, strict=True) if not ok]  # one device sync
         if self._any_rank(bool(bad)):
@@ -339,7 +339,7 @@ class DTTDLitModule(pl.LightningModule):
         self.log("train/loss", parts["loss"], prog_bar=True, **log)
         self.log("train/loss_add", parts["add"], **log)
         self.log("train/loss_chamfer", parts["chamfer"], **log)
-        for extra in ("coords", "symmetry", "appearance", "refine"):
+        for extra in OPTIONAL_LOSS_PARTS:
             if extra in parts:
                 self.log(f"train/loss_{extra}", parts[extra], **log)
         self.log("train/add_dist", parts["dis"], prog_bar=True, **log)
@@ -498,7 +498,7 @@ class DTTDLitModule(pl.LightningModule):
         per_instance = metric.per_instance()
         baseline = self._metric("baseline").compute() if self.hparams["baseline"] else None
         frames = self._gather(self._test_frames)
-        poses = [row for part in self._gather(self._test_poses) for row in part]
+        poses = self._gather(self._test_poses)  # (B, 12) per batch, every rank's
         self._log_pooled("test", results["all"])
         if baseline is not None:
             self._log_pooled("test_baseline", baseline["all"])
@@ -535,15 +535,16 @@ class DTTDLitModule(pl.LightningModule):
         }
         if len(frames) != len(per_instance["obj_id"]):
             frames = None  # cannot pair frame ids with results (should not happen)
-        if len(poses) != len(per_instance["obj_id"]):
-            poses = None
+        pose_rows = torch.cat(poses) if poses else None
+        if pose_rows is not None and len(pose_rows) != len(per_instance["obj_id"]):
+            pose_rows = None
         paths = write_test_outputs(
             out_dir,
             results=results,
             per_instance=per_instance,
             frames=frames,
             class_names=self.class_names,
-            poses=torch.stack(poses) if poses else None,
+            poses=pose_rows,
             baseline=baseline,
             run_info=run_info,
             figure=figure,

@@ -22,7 +22,7 @@ from lightning.pytorch.utilities import rank_zero_info, rank_zero_only, rank_zer
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from dttd.lit.callbacks import AtomicCheckpointIO
-from dttd.lit.checkpoint import CheckpointError, load_module, read_checkpoint
+from dttd.lit.checkpoint import CheckpointError, read_checkpoint
 from dttd.lit.config import (
     ConfigError,
     EvalConfig,
@@ -368,11 +368,10 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     output_dir, resolved = _prepare_run(cfg, EvalConfig)
     result: dict[str, Any] = {"output_dir": str(output_dir)}
     if cfg.get("frames_dir"):
-        from dttd.inference.predictor import PosePredictor, input_settings
+        from dttd.inference.predictor import PosePredictor, load_trained
         from dttd.lit.predict import predict_frames
 
-        module = load_module(ckpt_path, checkpoint)
-        predictor = PosePredictor.from_module(module, input_settings(checkpoint, ckpt_path))
+        predictor = PosePredictor.from_module(*load_trained(ckpt_path, checkpoint))
         result["predictions"] = predict_frames(
             predictor,
             frames_dir=cfg.frames_dir,

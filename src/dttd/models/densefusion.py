@@ -166,7 +166,7 @@ class DenseFusion(SymmetryCopies, nn.Module):
     def train(self, mode: bool = True):
         """Once refinement has started the estimator stays frozen in evaluation mode."""
         super().train(mode)
-        if bool(self.refine_active):
+        if self.refining:
             for module in self._estimator_modules():
                 module.train(False)
                 for param in module.parameters():
