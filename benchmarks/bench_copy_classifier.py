@@ -3,9 +3,11 @@
 Each evaluates a per-class appearance field at ``B x K x P`` places (P voting points, K = 72
 copies at the CPU preset), so its cost grows with P. Rows: forward + backward seconds of the
 classifier alone at the CPU preset's batch (32 instances, 18 classes; the texture classifier's
-colour width 3 + 32) for P = 32, 64, 128 (texture) and 32, 48 (appearance, at its shipped field
-width 32 and at 64), against the reference measured in the same run: forward + backward of the
-whole CPU-preset network (m2p1, symmetry head with the shipped pooled classifier) on the same
+colour width 3 + 32) for P = 32, 64, 128 (texture) and 32, 64, 128 (appearance, at its field
+width 32; ``model.copy_points``; evaluated at every one of the 72 copies, or at the copies that
+exist, as the network calls it) and 48 at width 64, against the reference measured in the same
+run: forward + backward of the whole CPU-preset network (m2p1, symmetry head with the shipped
+classifier) on the same
 batch. ``ratio`` = classifier / network step: the share the classifier adds. Medians over
 repeats; fp32 (bf16 is not what the CPU preset trains in unless the CPU has native bf16, and
 this cost does not decide that).
@@ -71,16 +73,22 @@ def run(quick: bool = False) -> list[Row]:
                         iqr, repeats=repeats, ratio=med / ref,
                         note="ratio = share of a network step"))  # fmt: skip
     pixels = torch.randn(B, N, 3)
-    for width, voting in ((32, 32), (32, 48), (64, 48)):
+    # The copies that exist: 4 for the 8 boxes of the 18 objects, all 72 for the shapes of
+    # revolution (cans, bottles, fruit, markers); the classifier evaluates only those.
+    boxes = torch.arange(B) < round(B * 8 / 18)
+    valid = torch.where(boxes[:, None], torch.arange(K) < 4, torch.ones(K, dtype=torch.bool))
+    for width, voting, masked in ((32, 32, False), (32, 32, True), (32, 64, True),
+                                  (32, 128, False), (32, 128, True), (64, 48, True)):  # fmt: skip
         field = AppearanceCopyClassifier(CLASSES, width=width, points=voting)
 
-        def field_step(field=field):
-            logits, fit = field(pixels, points, R, t, copies, obj)
+        def field_step(field=field, masked=masked):
+            logits, fit = field(pixels, points, R, t, copies, obj, valid if masked else None)
             (logits.sum() + fit.sum()).backward()
 
         med, iqr, _ = time_repeated(field_step, repeats)
+        which = "existing copies" if masked else "all 72 copies"
         rows.append(Row("copy_classifier", f"appearance classifier, width {width}, {voting} "
-                        "voting points", med, iqr, repeats=repeats, ratio=med / ref,
+                        f"voting points, {which}", med, iqr, repeats=repeats, ratio=med / ref,
                         note="ratio = share of a network step"))  # fmt: skip
     return rows
 

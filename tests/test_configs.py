@@ -171,6 +171,20 @@ def test_sweep_launchers_compose(launcher):
     assert launcher.split("_")[0] in cfg.hydra.launcher._target_.lower()
 
 
+def test_slurm_gpu_launcher_requests_a_gpu_and_takes_the_partition_from_the_command_line():
+    from omegaconf import OmegaConf
+
+    cfg = _compose(["hydra/launcher=slurm_gpu"], hydra=True)
+    launcher = cfg.hydra.launcher
+    assert "slurm" in launcher._target_.lower()
+    assert launcher.gpus_per_node == 1 and launcher.timeout_min >= 12 * 60
+    assert launcher.partition is None and launcher.account is None  # the cluster's defaults
+    given = _compose(["hydra/launcher=slurm_gpu", "hydra.launcher.partition=gpu",
+                      "hydra.launcher.account=lab42"], hydra=True).hydra.launcher  # fmt: skip
+    assert (given.partition, given.account) == ("gpu", "lab42")
+    assert OmegaConf.select(given, "cpus_per_task") == 8
+
+
 # ------------------------------------------------------------------ fail fast on bad configs
 def test_unknown_key_override_fails_while_composing():
     with pytest.raises(ConfigCompositionException, match="modality_layer"):

@@ -47,5 +47,9 @@ optim:
 trainer:
   max_epochs: 16
   max_time: "00:00:13:00"   # the budget: the test stage always runs after it
-  precision: auto           # bf16 autocast where the CPU has native bf16 (AMX, AVX512-BF16), else fp32
+  # fp32 even where the CPU has native bf16 (AMX, AVX512-BF16): at these widths DTTDNet's
+  # training step is slower under bf16 autocast (CPU attention's bf16 backward), as
+  # benchmarks/bench_models.py measures ("cpu m2p1 train" against its "bf16" row).
+  # `trainer.precision=auto` picks bf16 there (the paper preset's widths gain from it).
+  precision: 32-true
   log_every_n_steps: 20

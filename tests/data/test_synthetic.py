@@ -24,7 +24,7 @@ from dttd.data.synthetic import (
     sample_cad_points,
 )
 from dttd.data.synthetic.__main__ import main as cli_main
-from dttd.data.synthetic.render import camera_intrinsics, sample_scene
+from dttd.data.synthetic.render import TableLayout, camera_intrinsics, sample_scene
 from dttd.geometry import backproject_np
 from dttd.utils.io import temporary_path
 
@@ -121,9 +121,41 @@ def test_config_hash_is_stable_and_changes_with_every_field():
         SyntheticConfig(table_probability=1.0),
         SyntheticConfig(resting_pose="upright"),
         SyntheticConfig(texture_style="distinct"),
+        SyntheticConfig(camera_elevation_deg=(5, 35)),
+        SyntheticConfig(camera_distance_m=(0.5, 0.9)),
+        SyntheticConfig(table_back_margin_m=(0.0, 0.1)),
+        SyntheticConfig(marker_standing_probability=0.5),
+        SyntheticConfig(lidar=LidarNoiseConfig(hole_specular_prob=0.3)),
     ]
     hashes = {config_hash(c) for c in changed} | {config_hash(cfg)}
     assert len(hashes) == len(changed) + 1
+
+
+def test_fields_added_later_leave_existing_dataset_names_alone():
+    """Generator fields added after version 1.1 enter the hash only away from the value that
+    writes 1.1's bytes, so datasets generated before them keep their directory names. The
+    digests are those of the generator configs of data=synthetic and data=synthetic_tabletop as
+    hashed before the fields existed (their datasets are synthetic-<digest>)."""
+    mix = SyntheticConfig(num_train_frames=1600)
+    tabletop = SyntheticConfig(num_train_frames=1600, table_probability=1.0,
+                               resting_pose="upright", texture_style="distinct")  # fmt: skip
+    assert config_hash(tabletop) == "7236713f88461311"
+    assert config_hash(mix) != config_hash(tabletop)
+    explicit = SyntheticConfig(num_train_frames=1600, table_probability=1.0,
+                               resting_pose="upright", texture_style="distinct",
+                               camera_elevation_deg=[25, 65], table_back_margin_m=None)  # fmt: skip
+    assert config_hash(explicit) == config_hash(tabletop)
+
+
+def test_table_layout_ranges_are_checked():
+    with pytest.raises(ValueError, match=r"camera_elevation_deg.*\(min, max\)"):
+        SyntheticConfig(camera_elevation_deg=(40, 10))
+    with pytest.raises(ValueError, match="elevation must be <= 90"):
+        SyntheticConfig(camera_elevation_deg=(10, 120))
+    with pytest.raises(ValueError, match="marker_standing_probability"):
+        SyntheticConfig(marker_standing_probability=1.5)
+    with pytest.raises(ValueError, match="table_back_margin_m must be a"):
+        SyntheticConfig(table_back_margin_m=(0.1,))
 
 
 def _colour_kept_under(obj_id: int, style: str, R: np.ndarray) -> float:
@@ -201,6 +233,55 @@ def test_upright_objects_stand_on_their_base_and_markers_lie_down():
     any_face = _object_up_along_table_normal("any_face")
     lying = [c for f in ("box", "can", "bottle") for c in any_face[f] if c < 0.5]
     assert len(lying) >= 5
+
+
+def test_default_table_layout_is_the_original_scenes():
+    K = camera_intrinsics(160, 120)
+    for seed in range(4):
+        a = sample_scene(np.random.default_rng(seed), K, (160, 120), sorted(OBJECTS), (3, 6), 1.0,
+                         "upright")  # fmt: skip
+        b = sample_scene(np.random.default_rng(seed), K, (160, 120), sorted(OBJECTS), (3, 6), 1.0,
+                         "upright", table_layout=TableLayout())  # fmt: skip
+        assert a.poses.keys() == b.poses.keys()
+        assert all(np.array_equal(a.poses[i], b.poses[i]) for i in a.poses)
+        assert np.array_equal(a.backgrounds[0].origin, b.backgrounds[0].origin)
+
+
+def test_table_ending_behind_carries_every_object_and_ends_close_behind_them():
+    """With ``back_margin_m`` the table's far edge lies within the margin behind the farthest
+    footprint (seen from the camera), and every object stands on the table."""
+    K = camera_intrinsics(160, 120)
+    layout = TableLayout(elevation_deg=(5, 35), back_margin_m=(0.0, 0.1))
+    for seed in range(6):
+        scene = sample_scene(np.random.default_rng(seed), K, (160, 120), sorted(OBJECTS), (3, 6),
+                             1.0, "upright", table_layout=layout)  # fmt: skip
+        table = scene.backgrounds[0]
+        along = []
+        for obj_id, T in scene.poses.items():
+            a, b = (T[:3, 3] - table.origin) @ table.u, (T[:3, 3] - table.origin) @ table.v
+            assert abs(a) <= table.half_size[0] and abs(b) <= table.half_size[1], obj_id
+            along.append(a)
+        # The far edge: the farthest footprint's edge (at most half the largest object's
+        # diagonal, 0.17 m, beyond its centre) plus the margin.
+        assert 0.0 <= table.half_size[0] - max(along) <= 0.17 + 0.1
+
+
+def test_markers_stand_with_the_standing_probability():
+    def marker_cosines(p: float) -> list[float]:
+        K = camera_intrinsics(160, 120)
+        out = []
+        for seed in range(12):
+            scene = sample_scene(np.random.default_rng(seed), K, (160, 120), [10, 11, 12, 1],
+                                 (4, 4), 1.0, "upright",
+                                 table_layout=TableLayout(marker_standing_probability=p))  # fmt: skip
+            normal = np.cross(scene.backgrounds[0].u, scene.backgrounds[0].v)
+            out += [abs(float(T[:3, 2] @ normal)) for i, T in scene.poses.items() if i >= 10]
+        return out
+
+    np.testing.assert_allclose(marker_cosines(0.0), 0.0, atol=1e-9)
+    np.testing.assert_allclose(marker_cosines(1.0), 1.0, atol=1e-9)
+    half = np.round(marker_cosines(0.5))
+    assert 0.2 < half.mean() < 0.8
 
 
 # ---------------------------------------------------------------- layout

@@ -3,15 +3,17 @@ thin objects, and the confidence map tracks them."""
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import itertools
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from dttd.data.synthetic import LidarNoiseConfig, apply_lidar_noise, depth_add
-from dttd.data.synthetic.calibrate import calibration_table
+from dttd.data.synthetic import LidarNoiseConfig, SyntheticConfig, apply_lidar_noise, depth_add
+from dttd.data.synthetic.calibrate import FAMILIES, calibration_table
 from dttd.data.synthetic.render import (
     Background,
     Scene,
@@ -185,7 +187,8 @@ def test_each_part_can_be_disabled_independently(box_and_marker):
 
 @pytest.mark.slow
 def test_calibration_spans_ycb_to_dttd_mobile():
-    table = calibration_table([0.025, 1.0, 2.0], num_frames=16, size=(640, 480))
+    table = calibration_table([0.025, 1.0, 2.0], SyntheticConfig(width=640, height=480),
+                              num_frames=16)  # fmt: skip
     assert table[0.025]["all"] < 0.012  # YCB-Video: 0.009 m
     assert 0.18 < table[1.0]["all"] < 0.32  # DTTD-Mobile: 0.239 m
     assert 0.3 < table[1.0]["marker"] < 0.8  # DTTD-Mobile markers: 0.37-0.77 m
@@ -194,11 +197,67 @@ def test_calibration_spans_ycb_to_dttd_mobile():
 
 def test_tabletop_scenes_carry_less_depth_error_than_the_mix():
     # On a table the background behind an object's edges is the table itself, centimetres away.
-    kw = dict(num_frames=6, size=(320, 240))
-    mix = calibration_table([1.0], **kw)[1.0]
-    tabletop = calibration_table([1.0], table_probability=1.0, resting_pose="upright", **kw)[1.0]
+    mix = calibration_table([1.0], SyntheticConfig(), num_frames=6)[1.0]
+    tabletop_cfg = SyntheticConfig(table_probability=1.0, resting_pose="upright")
+    tabletop = calibration_table([1.0], tabletop_cfg, num_frames=6)[1.0]
     assert tabletop["all"] < 0.5 * mix["all"]
     assert tabletop["marker"] < 0.2 * mix["marker"]
+
+
+@pytest.fixture(scope="module")
+def dttd_like_calibration():
+    """data=synthetic_tabletop_dttd at strengths 0.03, 1 and 1.5: 120 scenes (the mean over
+    instances of a heavy-tailed error needs that many to sit within +-0.02 m)."""
+    from dttd.data.synthetic.calibrate import synthetic_config_of
+
+    cfg = synthetic_config_of("synthetic_tabletop_dttd")
+    return calibration_table([0.03, 1.0, 1.5], cfg, num_frames=120)
+
+
+@pytest.mark.slow
+def test_dttd_like_tabletop_scenes_reach_dttd_mobiles_depth_error(dttd_like_calibration):
+    """The DTTD-like setting (data=synthetic_tabletop_dttd, strength 1): mean depth-ADD
+    0.239 m +- 0.03 as on DTTD-Mobile, markers worst and within the paper's 0.37-0.77 m,
+    YCB-like at strength 0.03 and growing beyond 1 (the robustness sweep's span)."""
+    table = dttd_like_calibration
+    at_one = table[1.0]
+    assert 0.209 <= at_one["all"] <= 0.269, at_one["all"]
+    assert at_one["marker"] >= 0.3 and at_one["marker"] == max(at_one[f] for f in FAMILIES)
+    assert table[0.03]["all"] < 0.015
+    assert table[1.5]["all"] > at_one["all"]
+
+
+def test_dttd_like_layout_is_what_raises_the_tabletop_error():
+    """Same objects and noise settings: the DTTD-like layout (low views, a table ending behind
+    the objects, standing markers) carries several times the tabletop default's error."""
+    from dttd.data.synthetic.calibrate import synthetic_config_of
+
+    dttd_like = synthetic_config_of("synthetic_tabletop_dttd")
+    tabletop = dataclasses.replace(
+        dttd_like, camera_elevation_deg=(25.0, 65.0), table_back_margin_m=None,
+        marker_standing_probability=0.0,
+    )  # fmt: skip
+    a = calibration_table([1.0], dttd_like, num_frames=12)[1.0]
+    b = calibration_table([1.0], tabletop, num_frames=12)[1.0]
+    assert a["all"] > 2.0 * b["all"] and a["marker"] > 4.0 * b["marker"]
+
+
+def test_specular_surfaces_drop_out_where_they_are_oblique(box_and_marker):
+    r = box_and_marker
+    gloss = np.where(r.label == MARKER, 1.0, 0.0).astype(np.float32)
+    oblique = np.full_like(r.cos_incidence, 0.2)
+    kw = dict(strength=1.0, hole_prob=0.0, hole_edge_prob=0.0, hole_dark_prob=0.0,
+              hole_grazing_prob=0.0, edge_bleed_px=0.0, thin_px=0.0)  # fmt: skip
+
+    def holes(prob: float, label: int) -> float:
+        cfg = LidarNoiseConfig(hole_specular_prob=prob, **kw)
+        out = apply_lidar_noise(r.depth, cfg, np.random.default_rng(0), albedo=r.albedo,
+                                cos_incidence=oblique, gloss=gloss)  # fmt: skip
+        return float(((out.depth == 0) & (r.label == label)).mean() / (r.label == label).mean())
+
+    assert holes(0.0, MARKER) == 0.0
+    assert holes(0.5, MARKER) == pytest.approx(0.4, abs=0.15)  # 0.5 x gloss 1 x (1 - 0.2)
+    assert holes(0.5, BOX) == 0.0  # matte
 
 
 def test_depth_add_agrees_with_the_loaders(box_and_marker):
@@ -208,3 +267,38 @@ def test_depth_add_agrees_with_the_loaders(box_and_marker):
     for k in (BOX, MARKER):
         ours = depth_add(out.depth, r.depth, r.label == k)
         assert transforms.depth_add(out.depth, r.depth, r.label == k) == pytest.approx(ours)
+
+
+def test_calibration_cli_writes_table_csv_and_figure(tmp_path, capsys):
+    from dttd.data.synthetic.calibrate import main
+
+    out = tmp_path / "cal"
+    main(["--data", "synthetic_tabletop", "--frames", "2", "--strengths", "0,1",
+          "--out", str(out), "data.synthetic.seed=3"])  # fmt: skip
+    text = capsys.readouterr().out
+    assert "| strength | instances |" in text and "mean over instances" in text
+    md = (tmp_path / "cal.md").read_text()
+    assert md.startswith("# Depth-ADD calibration of `data=synthetic_tabletop`")
+    assert "data.synthetic.seed=3" in md  # the command that made it
+    rows = list(csv.DictReader((tmp_path / "cal.csv").open()))
+    zero = [r for r in rows if r["strength"] == "0" and r["key"] == "all"]
+    assert zero and float(zero[0]["mean_depth_add_m"]) == 0.0  # strength 0: the clean depth
+    assert (tmp_path / "cal.png").stat().st_size > 10_000
+    with pytest.raises(SystemExit):
+        main(["--strengths", "1", "--figure-strength", "2"])
+    with pytest.raises(ValueError, match="not a synthetic data config"):
+        main(["--data", "dttd_mobile", "--frames", "1", "--strengths", "1"])
+
+
+def test_committed_calibration_snapshot_meets_the_dttd_like_targets():
+    """docs/results/cpu/noise_calibration.csv (written by the CLI): at strength 1 the mean
+    depth-ADD is DTTD-Mobile's 0.239 m +- 0.03 and the markers are the worst family."""
+    path = Path(__file__).resolve().parents[2] / "docs/results/cpu/noise_calibration.csv"
+    rows = {(r["strength"], r["key"]): float(r["mean_depth_add_m"])
+            for r in csv.DictReader(path.open())}  # fmt: skip
+    assert abs(rows[("1", "all")] - 0.239) <= 0.03
+    assert rows[("1", "marker")] >= 0.3
+    assert rows[("1", "marker")] == max(rows[("1", f)] for f in FAMILIES)
+    strengths = sorted({float(s) for s, _ in rows})
+    levels = [rows[(f"{s:g}", "all")] for s in strengths]
+    assert levels == sorted(levels) and levels[0] < 0.015 and levels[-1] >= 0.35

@@ -184,3 +184,17 @@ def test_a_refining_densefusion_needs_unused_parameters_under_ddp(tmp_path):
         module.on_fit_start()
     module._trainer = SimpleNamespace(strategy=DDPStrategy(find_unused_parameters=True))
     module.on_fit_start()
+
+
+def test_the_module_passes_the_ground_truth_pose_to_a_network_that_wants_it(tmp_path):
+    """``model.copy_fit_pose=gt``: the module's forward hands the batch's pose to the network,
+    whose appearance term then comes from the fit under that pose."""
+    extra = ["model.symmetry_copies=8", "model.rotation_repr=6d",
+             "model.copy_classifier=appearance", "model.copy_fit_pose=gt"]  # fmt: skip
+    module, cfg = _module("m2p1", tmp_path, extra)
+    assert module.net is not None and module.net.wants_fit_pose
+    batch = make_batch(B=3, S=32, N=cfg.data.num_points, num_classes=5)
+    out = module(batch)
+    assert out["appearance_fit"].shape == (3,)
+    without = {k: v for k, v in batch.items() if k not in ("R", "t")}
+    assert "appearance_fit" not in module(without)

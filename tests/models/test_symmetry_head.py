@@ -353,3 +353,98 @@ def test_appearance_copy_classifier_in_the_network_and_the_loss():
         net.heads.conv_r.out.weight.grad is None
         or net.heads.conv_r.out.weight.grad.abs().sum() == 0
     )
+
+
+def test_copy_points_sets_how_many_points_vote_for_the_copy():
+    """With ``copy_points=P`` only the first P observed points enter the copy decision: changing
+    a later point's colour leaves the logits alone, changing one of the first P moves them."""
+    torch.manual_seed(0)
+    net = DTTDNet(2, num_points=16, modality_layers=1, pointwise_layers=1, symmetry_copies=24,
+                  copy_classifier="appearance", copy_points=4, **TINY_NET).eval()  # fmt: skip
+    assert net.symmetry_head.points == 4
+    net.set_symmetries(*_table(BOX, CAN))
+    head = net.symmetry_head
+    gen = torch.Generator().manual_seed(3)
+    colours, points = torch.randn(2, 16, 3, generator=gen), torch.randn(2, 16, 3, generator=gen)
+    R = random_rotation(2, generator=gen)
+    t, obj = torch.zeros(2, 3), torch.tensor([0, 1])
+    copies = net.symmetry_table[obj]
+    logits = head(colours, points, R, t, copies, obj)[0]
+    later, first = colours.clone(), colours.clone()
+    later[:, 10] += 1.0
+    first[:, 1] += 1.0
+    assert torch.equal(head(later, points, R, t, copies, obj)[0], logits)
+    assert not torch.allclose(head(first, points, R, t, copies, obj)[0], logits)
+    with pytest.raises(ValueError, match="copy_points"):
+        DTTDNet(2, num_points=16, modality_layers=1, pointwise_layers=1, symmetry_copies=24,
+                copy_classifier="appearance", copy_points=0, **TINY_NET)  # fmt: skip
+
+
+def test_appearance_classifier_evaluates_only_the_copies_that_exist():
+    """Given ``valid``, the field is evaluated at the existing copies only: their logits and
+    fits equal the dense evaluation's, the others are 0, and the gradients agree."""
+    from dttd.models.heads import AppearanceCopyClassifier
+
+    gen = torch.Generator().manual_seed(5)
+    B, N, K = 3, 10, 6
+    clf = AppearanceCopyClassifier(num_classes=2, points=8)
+    colours, points = torch.randn(B, N, 3, generator=gen), torch.randn(B, N, 3, generator=gen)
+    R, t = random_rotation(B, generator=gen), torch.randn(B, 3, generator=gen)
+    copies = torch.eye(4).repeat(B, K, 1, 1)
+    copies[..., :3, :3] = random_rotation(B * K, generator=gen).view(B, K, 3, 3)
+    obj = torch.tensor([0, 1, 1])
+    valid = torch.tensor([[1, 1, 0, 0, 0, 0], [1, 1, 1, 1, 1, 1], [1, 0, 0, 0, 0, 0]]).bool()
+    dense = clf(colours, points, R, t, copies, obj)
+    dense_grad = torch.autograd.grad(dense[0][valid].sum() + dense[1][valid].sum(),
+                                     clf.field.out.weight)[0]  # fmt: skip
+    sparse = clf(colours, points, R, t, copies, obj, valid)
+    sparse_grad = torch.autograd.grad(sparse[0][valid].sum() + sparse[1][valid].sum(),
+                                      clf.field.out.weight)[0]  # fmt: skip
+    for d, s in zip(dense, sparse):
+        assert torch.allclose(d[valid], s[valid], atol=1e-6)
+        assert torch.equal(s[~valid], torch.zeros_like(s[~valid]))
+    assert torch.allclose(dense_grad, sparse_grad, atol=1e-5)
+
+
+def test_class_head_extra_features_equal_concatenating_them():
+    from dttd.models.heads import ClassHead
+
+    torch.manual_seed(0)
+    head = ClassHead(5 + 3, num_classes=4, k=2, widths=(6, 6))
+    x, extra, obj = torch.randn(2, 7, 5), torch.randn(2, 3), torch.tensor([3, 1])
+    cat = torch.cat([x, extra[:, None].expand(-1, 7, -1)], -1)
+    assert torch.allclose(head(x, obj, extra=extra), head(cat, obj), atol=1e-6)
+
+
+def test_the_colour_field_can_be_fitted_under_the_ground_truth_pose():
+    """``copy_fit_pose="gt"``: the module passes the batch's pose, the network returns the
+    field's fit there, the loss uses it, and the predictions do not depend on it."""
+    torch.manual_seed(0)
+    kw = dict(num_points=16, modality_layers=1, pointwise_layers=1, symmetry_copies=24,
+              copy_classifier="appearance", **TINY_NET)  # fmt: skip
+    net = DTTDNet(2, copy_fit_pose="gt", **kw).eval()
+    assert net.wants_fit_pose and not DTTDNet(2, **kw).wants_fit_pose
+    table, counts = _table(BOX, CAN)
+    net.set_symmetries(table, counts)
+    rgb, pts, choose = _inputs()
+    obj = torch.tensor([0, 1])
+    R_gt = random_rotation(2, generator=torch.Generator().manual_seed(1))
+    t_gt = pts.mean(1)
+    plain = net(rgb, pts, choose, obj)
+    out = net(rgb, pts, choose, obj, fit_pose=(R_gt, t_gt))
+    assert "appearance_fit" not in plain and out["appearance_fit"].shape == (2,)
+    assert torch.equal(out["rot"], plain["rot"]) and torch.equal(out["trans"], plain["trans"])
+    pixel = torch.gather(rgb.flatten(2), 2, choose[:, None].expand(-1, 3, -1)).transpose(1, 2)
+    head = net.symmetry_head
+    local = (pts[:, : head.points] - t_gt[:, None]) @ R_gt
+    expected = (head.colour_at(local, obj) - pixel[:, : head.points]).square().mean((-1, -2))
+    assert torch.allclose(out["appearance_fit"], expected, atol=1e-6)
+    mp = 0.03 * torch.randn(2, 20, 3, generator=torch.Generator().manual_seed(2))
+    batch = {"model_points": mp, "target": mp @ R_gt.transpose(1, 2) + t_gt[:, None],
+             "R": R_gt, "t": t_gt, "points": pts, "obj_id": obj}  # fmt: skip
+    valid = torch.arange(table.shape[1])[None] < counts[:, None]
+    loss = PoseLoss(cdl_reference="none", symmetry_target="canonical", appearance_weight=1.0)
+    parts = loss(out, batch, symmetries=table[obj], symmetry_valid=valid)
+    assert torch.allclose(parts["appearance"], out["appearance_fit"].mean())
+    with pytest.raises(ValueError, match="copy_fit_pose"):
+        DTTDNet(2, copy_fit_pose="pred", **kw)

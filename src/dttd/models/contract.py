@@ -19,7 +19,10 @@ A pose network is an ``nn.Module`` class under ``dttd.models`` with
   ``reconstructs = True`` when built with it), ``coords (B, N, 3)`` (object-frame coordinates for
   ``loss.coord_weight``), or a symmetry head's ``sym_logits (B, K)``, ``rot_raw``, ``trans_raw``
   (with a ``symmetry_head`` attribute and ``set_symmetries(table, counts)``), ``copy_fit (B, K)``
-  (an appearance copy classifier's colour fit, ``loss.appearance_weight``), or a refiner's
+  (an appearance copy classifier's colour fit, ``loss.appearance_weight``; or
+  ``appearance_fit (B,)``, the fit under the ground-truth pose, from a network with
+  ``wants_fit_pose = True``, whose forward then takes ``fit_pose=(R, t)`` from the batch during
+  training and validation), or a refiner's
   ``refine_rot (B, K, 3, 3)`` / ``refine_trans (B, K, 3)`` (every iteration's pose; the loss is
   then the refiner's alone). A network that predicts one pose per instance returns ``N = 1``.
 * ``select_pose(out) -> (R (B, 3, 3), t (B, 3), conf (B,))``: the pose of each instance that the

@@ -102,6 +102,15 @@ class DTTDNet(SymmetryCopies, nn.Module):
     copy_cnn_width: with a pooled copy classifier, > 0 adds a small plain CNN on the colour crop
         (:class:`~dttd.models.heads.CropCNN`, widths ``w..4w``) to the copy classifier's input;
         0 (default): the classifier sees only the pose network's own features.
+    copy_points: with ``copy_classifier="appearance"``, how many of the observed points vote
+        for the copy and fit the colour field (the first ``copy_points``; all when it is at least
+        the point count). More points read a small print better (a marker's cap, a bottle's
+        label) at a cost that grows with ``copy_points x symmetry_copies``.
+    copy_fit_pose: with ``copy_classifier="appearance"``, where the colour field is fitted:
+        ``"raw"`` (where the points land under the ground truth's copy of the network's raw
+        pose, ``out["copy_fit"]``) or ``"gt"`` (under the ground-truth pose itself, which the
+        training step passes as ``fit_pose``: ``out["appearance_fit"] (B,)``; a sharp target
+        from the first step, however wrong the raw pose still is).
     decoder_init_scale: initial gain of the decoder's final LayerNorm (1.0 as official: the
         reconstruction starts with a spread of about 1 m against centimetre-sized objects, and
         the Chamfer term dominates the first part of training; e.g. 0.03 starts it object-sized).
@@ -149,6 +158,8 @@ class DTTDNet(SymmetryCopies, nn.Module):
         symmetry_copies: int = 0,
         copy_classifier: str = "pooled",
         copy_cnn_width: int = 0,
+        copy_points: int = 32,
+        copy_fit_pose: str = "raw",
     ):
         super().__init__()
         if modality_layers < 0 or pointwise_layers < 0 or modality_layers + pointwise_layers == 0:
@@ -224,12 +235,16 @@ class DTTDNet(SymmetryCopies, nn.Module):
                 raise ValueError(
                     f"copy_classifier must be one of {COPY_CLASSIFIERS}, got {copy_classifier!r}"
                 )
+            if copy_points < 1:
+                raise ValueError(f"copy_points must be >= 1, got {copy_points}")
+            if copy_fit_pose not in ("raw", "gt"):
+                raise ValueError(f"copy_fit_pose must be 'raw' or 'gt', got {copy_fit_pose!r}")
             if copy_classifier != "pooled" and copy_cnn_width > 0:
                 raise ValueError("copy_cnn_width applies to copy_classifier='pooled' only")
             if copy_classifier == "texture":
                 self.symmetry_head = TextureCopyClassifier(3 + d_rgb, num_classes)
             elif copy_classifier == "appearance":
-                self.symmetry_head = AppearanceCopyClassifier(num_classes)
+                self.symmetry_head = AppearanceCopyClassifier(num_classes, points=copy_points)
             else:
                 self.copy_cnn = CropCNN(copy_cnn_width) if copy_cnn_width > 0 else None
                 extra = self.copy_cnn.out_dim if self.copy_cnn is not None else 0
@@ -238,6 +253,8 @@ class DTTDNet(SymmetryCopies, nn.Module):
                     head_widths,
                 )  # fmt: skip
             self.copy_classifier = copy_classifier
+            #: the module passes the ground-truth pose as ``fit_pose`` when this is True
+            self.wants_fit_pose = copy_classifier == "appearance" and copy_fit_pose == "gt"
             self._init_symmetry_table(num_classes, self.symmetry_copies)
 
     def forward(
@@ -247,6 +264,7 @@ class DTTDNet(SymmetryCopies, nn.Module):
         choose: torch.Tensor,
         obj_id: torch.Tensor,
         return_attention: bool = False,
+        fit_pose: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> dict[str, torch.Tensor]:
         """Args:
             rgb: ``(B, 3, S, S)`` ImageNet-normalised crop (S a multiple of 8).
@@ -320,8 +338,16 @@ class DTTDNet(SymmetryCopies, nn.Module):
             logits, fit = self.symmetry_head(
                 pixel.transpose(1, 2).float(), points.float(), R_raw.detach().float(),
                 t_raw.detach().float(), self.symmetry_table[obj_id], obj_id,
+                self.symmetry_valid[obj_id],
             )  # fmt: skip
             out.update(self._classify_copy(logits, out, obj_id), copy_fit=fit)
+            if fit_pose is not None and self.wants_fit_pose:
+                R_fit, t_fit = fit_pose
+                assert isinstance(self.symmetry_head, AppearanceCopyClassifier)
+                out["appearance_fit"] = self.symmetry_head.fit_at(
+                    pixel.transpose(1, 2).float(), points.float(), R_fit.float(),
+                    t_fit.float(), obj_id,
+                )  # fmt: skip
         elif self.symmetry_head is not None:
             parts = [rgb_global.to(features.dtype), features.mean(1), features.amax(1)]
             if self.copy_cnn is not None:

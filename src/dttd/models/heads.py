@@ -31,7 +31,11 @@ __all__ = [
 
 
 class ClassHead(nn.Module):
-    """``x (B, N, in_dim)``, ``obj_id (B,)`` -> ``(B, N, k)`` outputs of each instance's class."""
+    """``x (B, N, in_dim)``, ``obj_id (B,)`` -> ``(B, N, k)`` outputs of each instance's class.
+
+    ``extra (B, E)``: per-instance features that every row also sees, as if concatenated to
+    each of its N rows (``in_dim`` counts them), without materialising ``(B, N, E)``.
+    """
 
     def __init__(
         self, in_dim: int, num_classes: int, k: int, widths: Sequence[int] = (640, 256, 128)
@@ -42,8 +46,18 @@ class ClassHead(nn.Module):
         self.out = nn.Linear(dims[-1], num_classes * k)
         self.num_classes, self.k = num_classes, k
 
-    def forward(self, x: torch.Tensor, obj_id: torch.Tensor) -> torch.Tensor:
-        for layer in self.hidden:
+    def forward(
+        self, x: torch.Tensor, obj_id: torch.Tensor, extra: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        first, *rest = self.hidden
+        assert isinstance(first, nn.Linear)
+        if extra is None:
+            x = F.relu(first(x))
+        else:
+            d = x.shape[-1]
+            shared = F.linear(extra, first.weight[:, d:], first.bias)  # (B, width)
+            x = F.relu(F.linear(x, first.weight[:, :d]) + shared[:, None])
+        for layer in rest:
             x = F.relu(layer(x))
         weight = self.out.weight.view(self.num_classes, self.k, -1)[obj_id]  # (B, k, w)
         bias = self.out.bias.view(self.num_classes, self.k)[obj_id]  # (B, k)
@@ -180,6 +194,9 @@ class AppearanceCopyClassifier(_CopyField):
     ``obj_id (B,)`` -> ``(logits (B, K), fit (B, K))``. Only the first ``points`` points are
     used (the observed points are a random sample, so these are a random subset). ``length``
     (m) scales object coordinates; ``frequencies`` Fourier octaves from wavelength ``2 length``.
+    ``valid (B, K)``: which copies exist (a box has 4 of the 72 a can has); the field is then
+    evaluated at those only, and the others get logit and fit 0 (mask them). An export
+    (``torch.export``) evaluates every copy, as data-dependent shapes do not export.
     """
 
     def __init__(
@@ -198,18 +215,35 @@ class AppearanceCopyClassifier(_CopyField):
 
     def colour_at(self, x: torch.Tensor, obj_id: torch.Tensor) -> torch.Tensor:
         """``x (B, M, 3)`` object coordinates (m) -> the field's colours ``(B, M, 3)``."""
-        code = self.embed(obj_id)[:, None].expand(-1, x.shape[1], -1)
-        return self.field(torch.cat([self.fourier(x), code], -1), obj_id)
+        return self.field(self.fourier(x), obj_id, extra=self.embed(obj_id))
 
-    def forward(self, colours, points, R, t, copies, obj_id) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, colours, points, R, t, copies, obj_id, valid: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         colours, points = colours[:, : self.points], points[:, : self.points]
         B, N, _ = points.shape
         K = copies.shape[1]
-        at = self.object_coordinates(points, R, t, copies)  # (B, K, N, 3)
-        err = self.colour_at(at.reshape(B, K * N, 3), obj_id).view(B, K, N, 3) - colours[:, None]
+        if valid is None or torch.compiler.is_exporting():
+            at = self.object_coordinates(points, R, t, copies)  # (B, K, N, 3)
+            pred = self.colour_at(at.reshape(B, K * N, 3), obj_id).view(B, K, N, 3)
+            err = pred - colours[:, None]
+        else:
+            b, k = valid.nonzero(as_tuple=True)  # (M,) the existing (instance, copy) pairs
+            local = (points - t[:, None]) @ R  # (B, N, 3)
+            S = copies[b, k]  # (M, 4, 4)
+            at = local[b] @ S[:, :3, :3].transpose(1, 2) + S[:, None, :3, 3]  # (M, N, 3)
+            pairs_err = self.colour_at(at, obj_id[b]) - colours[b]  # (M, N, 3)
+            err = pairs_err.new_zeros(B, K, N, 3).index_put((b, k), pairs_err)
         fit = err.square().mean((-1, -2))  # (B, K)
         centred = err - err.mean(2, keepdim=True)
         return -self.log_scale.exp() * centred.square().mean((-1, -2)), fit
+
+    def fit_at(self, colours, points, R, t, obj_id) -> torch.Tensor:
+        """The field's fit to the colours where the points lie under the pose ``(R, t)`` itself
+        (e.g. the ground truth's), ``(B,)``: ``mean_i || f_c(R^T (x_i - t)) - colour_i ||^2``."""
+        colours, points = colours[:, : self.points], points[:, : self.points]
+        local = (points - t[:, None]) @ R  # (B, N, 3)
+        return (self.colour_at(local, obj_id) - colours).square().mean((-1, -2))
 
 
 def rotation_from_6d(x: torch.Tensor) -> torch.Tensor:

@@ -240,7 +240,8 @@ class PoseLoss:
             ``"nearest"`` (to each point's prediction: the minimum) or ``"canonical"``.
         appearance_weight: weight of the colour-field fit of an appearance copy classifier
             (``out["copy_fit"] (B, K)``: the fit under each copy; the ground truth's copy is
-            taken), reported as ``appearance``. Only the field's weights receive it, so under
+            taken; or ``out["appearance_fit"] (B,)``, the fit under the ground-truth pose, where
+            the network gives it), reported as ``appearance``. Only the field's weights receive it, so under
             Adam it sets the balance with the copy's cross-entropy, not a learning rate.
     """
 
@@ -348,7 +349,10 @@ class PoseLoss:
                 out["sym_logits"].float(), copy_index[:, 0]
             )
             loss = loss + self.symmetry_weight * parts["symmetry"]
-            if "copy_fit" in out:
+            if "appearance_fit" in out:  # the field fitted under the ground-truth pose
+                parts["appearance"] = out["appearance_fit"].float().mean()
+                loss = loss + self.appearance_weight * parts["appearance"]
+            elif "copy_fit" in out:
                 fit = out["copy_fit"].float().gather(1, copy_index[:, :1])  # (B, 1)
                 parts["appearance"] = fit.mean()
                 loss = loss + self.appearance_weight * parts["appearance"]

@@ -23,6 +23,7 @@ __all__ = [
     "PUBLISHED",
     "PUBLISHED_DEPTH_ADD",
     "PUBLISHED_MAIN_COMPARISON",
+    "PUBLISHED_MARKER_DEPTH_ADD",
     "PUBLISHED_SOURCE",
     "PUBLISHED_YCB_VIDEO",
     "published_row",
@@ -99,6 +100,9 @@ DTTD_MOBILE_OBJECTS: dict[int, str] = {
 
 #: Mean depth-ADD (metres) of the real datasets, for reference lines in the robustness plots.
 PUBLISHED_DEPTH_ADD: dict[str, float] = {"YCB-Video": 0.009, "DTTD-Mobile": 0.239}
+#: DTTD-Mobile's three markers (black, blue, pink expo marker): the range of their mean
+#: depth-ADD (metres); the paper gives no other per-object depth-ADD.
+PUBLISHED_MARKER_DEPTH_ADD: tuple[float, float] = (0.37, 0.77)
 
 
 def published_row(table: str | None, row: str | None) -> Mapping[str, float] | None:

@@ -29,3 +29,4 @@ symmetry_copies: 72        # symmetry head: pose up to the shape symmetries + wh
 head_context: true         # the pose heads also see the pooled features (a box's yaw is global)
 head_norm: true            # standardise the heads' input per channel (a BatchNorm without affine)
 copy_classifier: appearance  # the copy from a colour field fitted to the pixels (README)
+copy_fit_pose: gt          # the field is fitted where the pixels lie under the ground truth

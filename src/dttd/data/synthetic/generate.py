@@ -42,6 +42,7 @@ from .objects import OBJECTS, TEXTURE_STYLES, build_object_mesh, object_info, sa
 from .render import (
     IPHONE_FOCAL_RATIO,
     RESTING_POSES,
+    TableLayout,
     camera_intrinsics,
     render_scene,
     sample_scene,
@@ -81,6 +82,13 @@ class SyntheticConfig:
     resting_pose: str = "any_face"  # on tables: "any_face" down or "upright" (RESTING_POSES)
     texture_style: str = "repeating"  # object prints: "repeating" or "distinct" (TEXTURE_STYLES)
     camera_roll_deg: float = 0.0  # tabletop frames: camera rolled by up to this (uniform +-)
+    # Tabletop frames: the camera's elevation above the table (deg) and distance (m), each a
+    # (min, max) range; table_back_margin_m: the table ends this far behind the farthest object
+    # (null: a large table centred under them). render.TableLayout.
+    camera_elevation_deg: tuple[float, float] = (25.0, 65.0)
+    camera_distance_m: tuple[float, float] = (0.45, 0.95)
+    table_back_margin_m: tuple[float, float] | None = None
+    marker_standing_probability: float = 0.0  # tabletop markers stand on their end, else lie
     focal_ratio: float = IPHONE_FOCAL_RATIO  # fx = fy = focal_ratio * width
     image_noise_std: float = 3.0  # RGB sensor noise, 0..255 scale
     blur_probability: float = 0.3
@@ -100,6 +108,11 @@ class SyntheticConfig:
             raise ValueError(f"objects_per_frame must be (min, max) with 1 <= min <= max, got "
                              f"{per_frame}")  # fmt: skip
         self.objects_per_frame = (lo, hi)
+        self.camera_elevation_deg = _range(self.camera_elevation_deg, "camera_elevation_deg")
+        self.camera_distance_m = _range(self.camera_distance_m, "camera_distance_m")
+        if self.table_back_margin_m is not None:
+            self.table_back_margin_m = _range(self.table_back_margin_m, "table_back_margin_m")
+        self.table_layout()  # the remaining checks (elevation <= 90 deg, the probability)
         unknown = sorted(set(self.object_ids) - set(OBJECTS))
         if unknown or not self.object_ids:
             raise ValueError(f"object_ids: unknown ids {unknown}; known {sorted(OBJECTS)}")
@@ -117,6 +130,11 @@ class SyntheticConfig:
             raise ValueError(f"image size {self.width}x{self.height} is too small")
         if min(self.num_train_frames, self.num_val_frames, self.num_test_frames) < 0:
             raise ValueError("frame counts must be >= 0")
+
+    def table_layout(self) -> TableLayout:
+        """Where the camera of a tabletop frame is (``render.TableLayout``)."""
+        return TableLayout(self.camera_elevation_deg, self.camera_distance_m,
+                           self.table_back_margin_m, self.marker_standing_probability)  # fmt: skip
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> SyntheticConfig:
@@ -140,9 +158,35 @@ def _from_dict(cls, d: dict, where: str):
     return cls(**d)
 
 
+def _range(value, name: str) -> tuple[float, float]:
+    values = tuple(float(x) for x in value)
+    if len(values) != 2 or not 0.0 <= values[0] <= values[1]:
+        raise ValueError(f"SyntheticConfig.{name} must be a (min, max) pair with 0 <= min <= "
+                         f"max, got {value}")  # fmt: skip
+    return values[0], values[1]
+
+
+#: Fields added after generator version 1.1, with the value that leaves a frame's bytes as 1.1
+#: wrote them: at that value they stay out of the hash, so existing datasets keep their names.
+_LATER_FIELDS: dict[str, Any] = {
+    "camera_elevation_deg": [25.0, 65.0],
+    "camera_distance_m": [0.45, 0.95],
+    "table_back_margin_m": None,
+    "marker_standing_probability": 0.0,
+}
+_LATER_LIDAR_FIELDS: dict[str, Any] = {"hole_specular_prob": 0.0}
+
+
 def config_hash(cfg: SyntheticConfig) -> str:
     """Stable 16-hex-digit digest of the config and the generator version."""
-    blob = json.dumps({"config": cfg.to_dict(), "version": GENERATOR_VERSION}, sort_keys=True)
+    d = cfg.to_dict()
+    for key, same in _LATER_FIELDS.items():
+        if d.get(key) == same:
+            d.pop(key)
+    for key, same in _LATER_LIDAR_FIELDS.items():
+        if d["lidar"].get(key) == same:
+            d["lidar"].pop(key)
+    blob = json.dumps({"config": d, "version": GENERATOR_VERSION}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -162,11 +206,12 @@ def generate_frame(root: str | os.PathLike, cfg: SyntheticConfig, split: str, in
     size = (cfg.width, cfg.height)
     K = camera_intrinsics(cfg.width, cfg.height, cfg.focal_ratio)
     scene = sample_scene(rng, K, size, list(cfg.object_ids), cfg.objects_per_frame,
-                         cfg.table_probability, cfg.resting_pose, cfg.camera_roll_deg)  # fmt: skip
+                         cfg.table_probability, cfg.resting_pose, cfg.camera_roll_deg,
+                         cfg.table_layout())  # fmt: skip
     r = render_scene(scene, K, size, rng, cfg.image_noise_std, cfg.blur_probability,
                      cfg.texture_style)  # fmt: skip
     noisy = apply_lidar_noise(r.depth, cfg.lidar, rng, albedo=r.albedo,
-                              cos_incidence=r.cos_incidence)  # fmt: skip
+                              cos_incidence=r.cos_incidence, gloss=r.gloss)  # fmt: skip
     min_pixels = cfg.min_visible_fraction * cfg.width * cfg.height
     ids, counts = np.unique(r.label[r.label > 0], return_counts=True)
     visible = {int(i) for i, c in zip(ids, counts) if c >= max(min_pixels, 1)}

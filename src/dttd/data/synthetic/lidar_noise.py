@@ -12,7 +12,7 @@ depth of the background behind them. The model, in order (all on the low-resolut
    background's depth (one-sided, long-tailed error), a fraction as fg/bg **flying** mixtures;
 3. **thin structures**: pixels with background on both sides within ``thin_px`` are lost;
 4. **depth noise**: Gaussian, std growing with distance;
-5. **holes**: dropouts, more at edges and on dark or grazing surfaces;
+5. **holes**: dropouts, more at edges and on dark, grazing or specular surfaces;
 6. **confidence**: uint8 0..2 like ARKit, low at edges, holes, flying pixels and dark surfaces;
 
 then nearest-neighbour up-sampling to the image size. ``strength`` scales every part (0 = clean
@@ -52,6 +52,7 @@ class LidarNoiseConfig:
     hole_edge_prob: float = 0.15  # extra dropout next to depth edges (both sides)
     hole_dark_prob: float = 0.1  # extra dropout x (1 - albedo)^2
     hole_grazing_prob: float = 0.1  # extra dropout x (1 - |cos incidence|)^2
+    hole_specular_prob: float = 0.0  # extra dropout x gloss x (1 - |cos incidence|)
     confidence: bool = True  # False: confidence map all 2
 
     def __post_init__(self) -> None:
@@ -145,12 +146,15 @@ def apply_lidar_noise(
     *,
     albedo: np.ndarray | None = None,
     cos_incidence: np.ndarray | None = None,
+    gloss: np.ndarray | None = None,
 ) -> LidarNoiseResult:
     """Degrade a clean ``(H, W)`` depth (metres, 0 = none) like an iPhone LiDAR depth map.
 
     Args:
         albedo: optional ``(H, W)`` surface brightness 0..1 (dark surfaces drop out more).
         cos_incidence: optional ``(H, W)`` |cos| of the view angle (grazing surfaces drop out).
+        gloss: optional ``(H, W)`` specularity 0..1 (shiny surfaces reflect the pulse away
+            unless they face the sensor; needs ``cos_incidence``).
     Returns:
         noisy depth, confidence and the corrupted-pixel mask, all ``(H, W)`` at the input size.
     """
@@ -199,6 +203,9 @@ def apply_lidar_noise(
             p_hole += cfg.hole_dark_prob * (1.0 - albedo[np.ix_(sy, sx)]) ** 2
         if cos_incidence is not None:
             p_hole += cfg.hole_grazing_prob * (1.0 - cos_incidence[np.ix_(sy, sx)]) ** 2
+            if gloss is not None and cfg.hole_specular_prob > 0:
+                oblique = 1.0 - cos_incidence[np.ix_(sy, sx)]
+                p_hole += cfg.hole_specular_prob * gloss[np.ix_(sy, sx)] * oblique
         holes = rng.random(grid.shape) < np.clip(p_hole * s, 0.0, 1.0)
         out[holes] = 0.0
     out[~valid | (out < 0)] = 0.0

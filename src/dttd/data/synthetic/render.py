@@ -22,10 +22,12 @@ from dttd.geometry import pose_matrix_np, random_rotation_np
 from .objects import OBJECTS, build_object_mesh
 
 __all__ = [
+    "GLOSS",
     "RESTING_POSES",
     "Background",
     "RenderResult",
     "Scene",
+    "TableLayout",
     "camera_intrinsics",
     "first_hits",
     "pixel_rays",
@@ -34,6 +36,10 @@ __all__ = [
 ]
 
 IPHONE_FOCAL_RATIO = 1590.0 / 1920.0  # ARKit 1920x1440 colour camera: fx ~ 1590 px
+
+#: How specular each family's surface is, 0..1 (metal cans, glossy plastic bottles and markers,
+#: printed card, fruit skin); the background quads are matte (0).
+GLOSS: dict[str, float] = {"can": 1.0, "bottle": 0.6, "marker": 0.5, "box": 0.2, "fruit": 0.3}
 
 
 def camera_intrinsics(
@@ -83,6 +89,39 @@ class Background:
         return (1 - w) * self.colors[0] + w * self.colors[1]
 
 
+@dataclass(frozen=True)
+class TableLayout:
+    """How a tabletop scene is laid out and seen: the camera ``elevation_deg`` (min, max) above
+    the table plane and ``distance_m`` (min, max) from the objects; ``back_margin_m`` (min,
+    max): the table ends this far behind the farthest object (seen from the camera), None: a
+    table centred under the objects, larger than the area they stand in;
+    ``marker_standing_probability``: a marker stands on its end rather than
+    lying on its side. The defaults are the original scenes (a camera 25-65 deg above a large
+    table, markers lying down)."""
+
+    elevation_deg: tuple[float, float] = (25.0, 65.0)
+    distance_m: tuple[float, float] = (0.45, 0.95)
+    back_margin_m: tuple[float, float] | None = None
+    marker_standing_probability: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("elevation_deg", "distance_m", "back_margin_m"):
+            value = getattr(self, name)
+            if value is None and name == "back_margin_m":
+                continue
+            lo, hi = (float(x) for x in value) if len(value) == 2 else (1.0, 0.0)
+            if not 0.0 <= lo <= hi:
+                raise ValueError(f"TableLayout.{name} must be (min, max) with 0 <= min <= max, "
+                                 f"got {value}")  # fmt: skip
+            object.__setattr__(self, name, (lo, hi))
+        if not 0.0 <= self.marker_standing_probability <= 1.0:
+            raise ValueError(f"TableLayout.marker_standing_probability must be in [0, 1], got "
+                             f"{self.marker_standing_probability}")  # fmt: skip
+        if self.elevation_deg[1] > 90.0 or self.distance_m[0] <= 0.0:
+            raise ValueError(f"TableLayout: elevation must be <= 90 deg and distance > 0, got "
+                             f"{self.elevation_deg}, {self.distance_m}")  # fmt: skip
+
+
 @dataclass
 class Scene:
     """Objects (id -> 4x4 object-to-camera pose) and background quads, camera frame."""
@@ -101,6 +140,7 @@ class RenderResult:
     label: np.ndarray  # (H, W) uint16 object id, 0 = background
     albedo: np.ndarray  # (H, W) float32 0..1 surface brightness (dark surfaces drop out)
     cos_incidence: np.ndarray  # (H, W) float32 |cos| between view ray and surface normal
+    gloss: np.ndarray  # (H, W) float32 0..1 how specular the surface is (shiny ones drop out)
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -147,12 +187,18 @@ def _room(T_cw: np.ndarray, rng: np.random.Generator, half: np.ndarray, floor_z:
 RESTING_POSES = ("any_face", "upright")
 
 
-def _resting_rotation(rng: np.random.Generator, obj_id: int, resting_pose: str = "any_face"):
+def _resting_rotation(
+    rng: np.random.Generator,
+    obj_id: int,
+    resting_pose: str = "any_face",
+    marker_standing_probability: float = 0.0,
+):
     """``(3, 3)`` object-to-table rotation: an axis-aligned face down, random yaw.
 
     ``"any_face"``: boxes, cans and bottles rest on any of their six faces. ``"upright"``: they
     stand on their base (object z up), as groceries usually stand on a table. In both, fruit
-    stands on its base and markers lie on their side.
+    stands on its base and markers lie on their side, or stand on their end with
+    ``marker_standing_probability``.
     """
     faces_down = [np.eye(3), np.diag([1.0, -1.0, -1.0]),
                   np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),
@@ -160,8 +206,11 @@ def _resting_rotation(rng: np.random.Generator, obj_id: int, resting_pose: str =
                   np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]]),
                   np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]])]  # fmt: skip
     fam = OBJECTS[obj_id].family
-    # Fruit stands on its base, markers lie on their side, the rest as resting_pose says.
-    if fam == "fruit" or (resting_pose == "upright" and fam != "marker"):
+    # Fruit stands on its base, markers lie on their side, the rest as resting_pose says. The
+    # standing draw is made only when asked, so the original scenes keep their bytes.
+    standing = fam == "marker" and marker_standing_probability > 0.0
+    standing = standing and rng.random() < marker_standing_probability
+    if fam == "fruit" or standing or (resting_pose == "upright" and fam != "marker"):
         base = faces_down[0]
     elif fam == "marker":
         base = faces_down[int(rng.integers(2, 6))]
@@ -173,15 +222,23 @@ def _resting_rotation(rng: np.random.Generator, obj_id: int, resting_pose: str =
 
 
 def _sample_table_scene(
-    rng, ids, K, size, resting_pose="any_face", camera_roll_deg: float = 0.0
+    rng,
+    ids,
+    K,
+    size,
+    resting_pose="any_face",
+    camera_roll_deg: float = 0.0,
+    layout: TableLayout | None = None,
 ) -> tuple[dict, list]:
-    """Objects resting on a table top (world z = 0), camera above it looking down, rolled about
-    its optical axis by up to ``camera_roll_deg`` (a hand-held phone is rarely level)."""
+    """Objects resting on a table top (world z = 0), camera above it looking down (``layout``
+    says from how high, how far, where the table ends and how markers rest), rolled about its
+    optical axis by up to ``camera_roll_deg`` (a hand-held phone is rarely level)."""
+    layout = layout or TableLayout()
     placed: list[tuple[np.ndarray, float]] = []
     world_poses = {}
     for obj_id in ids:
         mesh = build_object_mesh(obj_id)
-        R = _resting_rotation(rng, obj_id, resting_pose)
+        R = _resting_rotation(rng, obj_id, resting_pose, layout.marker_standing_probability)
         ext = np.abs(R) @ mesh.extents  # axis-aligned extents after rotation
         radius = 0.5 * float(np.hypot(ext[0], ext[1]))
         for _ in range(50):  # rejection: footprints must not interpenetrate
@@ -192,8 +249,8 @@ def _sample_table_scene(
             continue
         placed.append((xy, radius))
         world_poses[obj_id] = pose_matrix_np(R, np.array([xy[0], xy[1], ext[2] / 2]))
-    dist = rng.uniform(0.45, 0.95)
-    elev, azim = np.deg2rad(rng.uniform(25, 65)), rng.uniform(0, 2 * np.pi)
+    dist = rng.uniform(*layout.distance_m)
+    elev, azim = np.deg2rad(rng.uniform(*layout.elevation_deg)), rng.uniform(0, 2 * np.pi)
     target = np.array([*rng.uniform(-0.05, 0.05, size=2), 0.03])
     eye = target + dist * np.array([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim),
                                     np.sin(elev)])  # fmt: skip
@@ -207,11 +264,34 @@ def _sample_table_scene(
     table_half = rng.uniform([0.35, 0.3], [0.8, 0.6])
     colors, pattern, scale = _random_material(rng, (40, 220))
     R, t = T_cw[:3, :3], T_cw[:3, 3]
-    # The table top is the world's z = 0 plane: origin t, axes the first two columns of R.
-    table = Background(t.copy(), R[:, 0].copy(), R[:, 1].copy(), tuple(table_half), colors,
-                       pattern, scale)  # fmt: skip
+    if layout.back_margin_m is None:
+        # The table top is the world's z = 0 plane: origin t, axes the first two columns of R.
+        table = Background(t.copy(), R[:, 0].copy(), R[:, 1].copy(), tuple(table_half), colors,
+                           pattern, scale)  # fmt: skip
+    else:
+        table = _table_ending_behind(rng, placed, azim, table_half, layout.back_margin_m, R, t,
+                                     colors, pattern, scale)  # fmt: skip
     room = _room(T_cw, rng, rng.uniform([1.0, 1.0], [3.0, 3.0]), floor_z=-rng.uniform(0.7, 0.8))
     return poses, [table, *room]
+
+
+def _table_ending_behind(rng, placed, azim, half, margin_m, R, t, colors, pattern, scale):
+    """The table top as a quad whose far edge (seen from the camera at azimuth ``azim``) lies
+    ``margin_m`` (a drawn range, m) behind the farthest object footprint, so that from low
+    elevations the room shows beyond the table right behind the objects (DTTD-Mobile's
+    hand-held views). Near edge and width as the centred table's ``half`` sizes, enlarged where
+    needed to carry every footprint."""
+    back = -np.array([np.cos(azim), np.sin(azim)])  # horizontal direction away from the camera
+    side = np.array([-back[1], back[0]])
+    along = [float(xy @ back) for xy, _ in placed] or [0.0]
+    radii = [r for _, r in placed] or [0.0]
+    far = max(a + r for a, r in zip(along, radii)) + float(rng.uniform(*margin_m))
+    near = min(min(a - r for a, r in zip(along, radii)), far - 2.0 * float(half[0]))
+    across = max([abs(float(xy @ side)) + r for xy, r in placed] + [float(half[1])])
+    centre = np.array([*(0.5 * (far + near) * back), 0.0])
+    u, v = np.array([*back, 0.0]), np.array([*side, 0.0])
+    return Background(R @ centre + t, R @ u, R @ v, (0.5 * (far - near), across), colors,
+                      pattern, scale)  # fmt: skip
 
 
 def _sample_free_scene(rng, ids, K, size) -> tuple[dict, list]:
@@ -249,17 +329,20 @@ def sample_scene(
     table_probability: float = 0.6,
     resting_pose: str = "any_face",
     camera_roll_deg: float = 0.0,
+    table_layout: TableLayout | None = None,
 ) -> Scene:
     """Random scene: ``objects_per_frame`` (min, max) distinct objects from ``object_ids``, on a
     table (probability ``table_probability``, resting as ``resting_pose`` says, see
-    :data:`RESTING_POSES`, the camera rolled by up to ``camera_roll_deg``) or floating before
-    the room's walls, random light."""
+    :data:`RESTING_POSES`, laid out and seen as ``table_layout`` says and rolled by up to
+    ``camera_roll_deg``) or floating before the room's walls, random light."""
     if resting_pose not in RESTING_POSES:
         raise ValueError(f"resting_pose must be one of {RESTING_POSES}, got {resting_pose!r}")
     n = int(rng.integers(objects_per_frame[0], objects_per_frame[1] + 1))
     ids = [int(i) for i in rng.choice(object_ids, size=min(n, len(object_ids)), replace=False)]
     if rng.random() < table_probability:
-        poses, backgrounds = _sample_table_scene(rng, ids, K, size, resting_pose, camera_roll_deg)
+        poses, backgrounds = _sample_table_scene(
+            rng, ids, K, size, resting_pose, camera_roll_deg, table_layout
+        )
     else:
         poses, backgrounds = _sample_free_scene(rng, ids, K, size)
     light = rng.normal(size=3) + np.array([0.0, -1.0, -1.5])  # mostly from above/behind camera
@@ -368,8 +451,10 @@ def render_scene(
     label = np.where(owner > 0, owner, 0).astype(np.uint16)
     surf = np.zeros((H * W, 3), np.float32)
     normal = np.zeros((H * W, 3), np.float32)
+    gloss = np.zeros(H * W, np.float32)
     for obj_id, T in scene.poses.items():
         sel = owner == obj_id
+        gloss[sel] = GLOSS[OBJECTS[obj_id].family]
         mesh = build_object_mesh(obj_id, texture_style)
         assert isinstance(mesh.visual, ColorVisuals)  # built with face colours
         surf[sel] = mesh.visual.face_colors[face[sel], :3]
@@ -397,4 +482,5 @@ def render_scene(
         label=label.reshape(H, W),
         albedo=albedo.reshape(H, W).astype(np.float32),
         cos_incidence=cosi.reshape(H, W).astype(np.float32),
+        gloss=gloss.reshape(H, W),
     )
