@@ -30,3 +30,4 @@ head_context: true         # the pose heads also see the pooled features (a box'
 head_norm: true            # standardise the heads' input per channel (a BatchNorm without affine)
 copy_classifier: appearance  # the copy from a colour field fitted to the pixels (README)
 copy_fit_pose: gt          # the field is fitted where the pixels lie under the ground truth
+copy_points: 64            # points that vote for the copy (a marker's cap, a bottle's print)
