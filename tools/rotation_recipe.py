@@ -63,6 +63,10 @@ VARIANTS: dict[str, list[str]] = {
     "recipe+point_moments": ["model.point_moments=true"],
     "recipe-head_norm": ["model.head_norm=false"],
     "recipe-appearance_copy": ["model.copy_classifier=pooled"],
+    "recipe-fit_gt-copy64": ["model.copy_fit_pose=raw", "model.copy_points=32"],
+    "recipe-copy64": ["model.copy_points=32"],
+    "recipe+copy128": ["model.copy_points=128"],
+    "recipe-fp32": ["trainer.precision=auto"],
     "recipe": [],
 }
 
