@@ -290,13 +290,11 @@ class DTTDLitModule(pl.LightningModule):
     # ---------------------------------------------------------------- forward
     def forward(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         assert self.net is not None, "the network is built in configure_model"
-        if getattr(self.net, "wants_fit_pose", False) and "R" in batch:
-            # A training target, like the model points: the predictions do not depend on it.
-            fit_pose = (batch["R"], batch["t"])
-            out = self.net(batch["rgb"], batch["points"], batch["choose"], batch["obj_id"],
-                           fit_pose=fit_pose)  # fmt: skip
-        else:
-            out = self.net(batch["rgb"], batch["points"], batch["choose"], batch["obj_id"])
+        # The ground-truth pose is a training target, like the model points: the predictions
+        # do not depend on it.
+        wants = getattr(self.net, "wants_fit_pose", False) and "R" in batch
+        extra = {"fit_pose": (batch["R"], batch["t"])} if wants else {}
+        out = self.net(batch["rgb"], batch["points"], batch["choose"], batch["obj_id"], **extra)
         if not self._output_checked:
             from dttd.models.contract import check_pose_output
 

@@ -334,20 +334,19 @@ class DTTDNet(SymmetryCopies, nn.Module):
             out.update(self._classify_copy(logits, out, obj_id))
         elif self.symmetry_head is not None and self.copy_classifier == "appearance":
             pixel = torch.gather(rgb.flatten(2), 2, choose[:, None].expand(-1, 3, -1))
+            colours, points32 = pixel.transpose(1, 2).float(), points.float()
             R_raw, t_raw, _ = select_pose(out)
             logits, fit = self.symmetry_head(
-                pixel.transpose(1, 2).float(), points.float(), R_raw.detach().float(),
-                t_raw.detach().float(), self.symmetry_table[obj_id], obj_id,
-                self.symmetry_valid[obj_id],
+                colours, points32, R_raw.detach().float(), t_raw.detach().float(),
+                self.symmetry_table[obj_id], obj_id, self.symmetry_valid[obj_id],
             )  # fmt: skip
             out.update(self._classify_copy(logits, out, obj_id), copy_fit=fit)
             if fit_pose is not None and self.wants_fit_pose:
-                R_fit, t_fit = fit_pose
                 assert isinstance(self.symmetry_head, AppearanceCopyClassifier)
+                R_fit, t_fit = fit_pose
                 out["appearance_fit"] = self.symmetry_head.fit_at(
-                    pixel.transpose(1, 2).float(), points.float(), R_fit.float(),
-                    t_fit.float(), obj_id,
-                )  # fmt: skip
+                    colours, points32, R_fit.float(), t_fit.float(), obj_id
+                )
         elif self.symmetry_head is not None:
             parts = [rgb_global.to(features.dtype), features.mean(1), features.amax(1)]
             if self.copy_cnn is not None:

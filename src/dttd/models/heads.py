@@ -111,10 +111,16 @@ class _CopyField(nn.Module):
         return torch.cat([x / self.length, ang.sin(), ang.cos()], dim=-1)
 
     @staticmethod
-    def object_coordinates(points, R, t, copies) -> torch.Tensor:
+    def local_coordinates(points, R, t) -> torch.Tensor:
+        """``points (B, N, 3)`` camera frame in the frame of the pose ``(R, t)``:
+        ``R^T (x - t)`` per point, ``(B, N, 3)`` metres."""
+        return (points - t[:, None]) @ R
+
+    @classmethod
+    def object_coordinates(cls, points, R, t, copies) -> torch.Tensor:
         """``points (B, N, 3)`` camera frame under each copy ``S_k`` of ``(R, t)``:
         ``S_k R^T (x - t) + s_k``, ``(B, K, N, 3)`` metres."""
-        local = (points - t[:, None]) @ R  # (B, N, 3): R^T (x - t) per point
+        local = cls.local_coordinates(points, R, t)  # (B, N, 3)
         S_R, S_t = copies[..., :3, :3], copies[..., :3, 3]  # (B, K, 3, 3), (B, K, 3)
         return torch.einsum("bkij,bnj->bkni", S_R, local) + S_t[:, :, None]
 
@@ -229,7 +235,7 @@ class AppearanceCopyClassifier(_CopyField):
             err = pred - colours[:, None]
         else:
             b, k = valid.nonzero(as_tuple=True)  # (M,) the existing (instance, copy) pairs
-            local = (points - t[:, None]) @ R  # (B, N, 3)
+            local = self.local_coordinates(points, R, t)  # (B, N, 3)
             S = copies[b, k]  # (M, 4, 4)
             at = local[b] @ S[:, :3, :3].transpose(1, 2) + S[:, None, :3, 3]  # (M, N, 3)
             pairs_err = self.colour_at(at, obj_id[b]) - colours[b]  # (M, N, 3)
@@ -242,7 +248,7 @@ class AppearanceCopyClassifier(_CopyField):
         """The field's fit to the colours where the points lie under the pose ``(R, t)`` itself
         (e.g. the ground truth's), ``(B,)``: ``mean_i || f_c(R^T (x_i - t)) - colour_i ||^2``."""
         colours, points = colours[:, : self.points], points[:, : self.points]
-        local = (points - t[:, None]) @ R  # (B, N, 3)
+        local = self.local_coordinates(points, R, t)  # (B, N, 3)
         return (self.colour_at(local, obj_id) - colours).square().mean((-1, -2))
 
 

@@ -44,6 +44,7 @@ from .render import (
     RESTING_POSES,
     TableLayout,
     camera_intrinsics,
+    check_range,
     render_scene,
     sample_scene,
 )
@@ -108,10 +109,9 @@ class SyntheticConfig:
             raise ValueError(f"objects_per_frame must be (min, max) with 1 <= min <= max, got "
                              f"{per_frame}")  # fmt: skip
         self.objects_per_frame = (lo, hi)
-        self.camera_elevation_deg = _range(self.camera_elevation_deg, "camera_elevation_deg")
-        self.camera_distance_m = _range(self.camera_distance_m, "camera_distance_m")
-        if self.table_back_margin_m is not None:
-            self.table_back_margin_m = _range(self.table_back_margin_m, "table_back_margin_m")
+        for name in ("camera_elevation_deg", "camera_distance_m", "table_back_margin_m"):
+            if getattr(self, name) is not None:  # only the margin may be null
+                setattr(self, name, check_range(getattr(self, name), f"SyntheticConfig.{name}"))
         self.table_layout()  # the remaining checks (elevation <= 90 deg, the probability)
         unknown = sorted(set(self.object_ids) - set(OBJECTS))
         if unknown or not self.object_ids:
@@ -158,34 +158,25 @@ def _from_dict(cls, d: dict, where: str):
     return cls(**d)
 
 
-def _range(value, name: str) -> tuple[float, float]:
-    values = tuple(float(x) for x in value)
-    if len(values) != 2 or not 0.0 <= values[0] <= values[1]:
-        raise ValueError(f"SyntheticConfig.{name} must be a (min, max) pair with 0 <= min <= "
-                         f"max, got {value}")  # fmt: skip
-    return values[0], values[1]
-
-
-#: Fields added after generator version 1.1, with the value that leaves a frame's bytes as 1.1
-#: wrote them: at that value they stay out of the hash, so existing datasets keep their names.
-_LATER_FIELDS: dict[str, Any] = {
-    "camera_elevation_deg": [25.0, 65.0],
-    "camera_distance_m": [0.45, 0.95],
-    "table_back_margin_m": None,
-    "marker_standing_probability": 0.0,
-}
-_LATER_LIDAR_FIELDS: dict[str, Any] = {"hole_specular_prob": 0.0}
+#: Fields added after generator version 1.1. Their defaults leave a frame's bytes as 1.1 wrote
+#: them, so at the default they stay out of the hash and existing datasets keep their names.
+_LATER_FIELDS = (
+    "camera_elevation_deg",
+    "camera_distance_m",
+    "table_back_margin_m",
+    "marker_standing_probability",
+)
+_LATER_LIDAR_FIELDS = ("hole_specular_prob",)
 
 
 def config_hash(cfg: SyntheticConfig) -> str:
     """Stable 16-hex-digit digest of the config and the generator version."""
-    d = cfg.to_dict()
-    for key, same in _LATER_FIELDS.items():
-        if d.get(key) == same:
-            d.pop(key)
-    for key, same in _LATER_LIDAR_FIELDS.items():
-        if d["lidar"].get(key) == same:
-            d["lidar"].pop(key)
+    d, defaults = cfg.to_dict(), SyntheticConfig().to_dict()
+    for here, default, names in ((d, defaults, _LATER_FIELDS),
+                                 (d["lidar"], defaults["lidar"], _LATER_LIDAR_FIELDS)):  # fmt: skip
+        for name in names:
+            if here[name] == default[name]:
+                del here[name]
     blob = json.dumps({"config": d, "version": GENERATOR_VERSION}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

@@ -202,9 +202,9 @@ def apply_lidar_noise(
         if albedo is not None:
             p_hole += cfg.hole_dark_prob * (1.0 - albedo[np.ix_(sy, sx)]) ** 2
         if cos_incidence is not None:
-            p_hole += cfg.hole_grazing_prob * (1.0 - cos_incidence[np.ix_(sy, sx)]) ** 2
+            oblique = 1.0 - cos_incidence[np.ix_(sy, sx)]
+            p_hole += cfg.hole_grazing_prob * oblique**2
             if gloss is not None and cfg.hole_specular_prob > 0:
-                oblique = 1.0 - cos_incidence[np.ix_(sy, sx)]
                 p_hole += cfg.hole_specular_prob * gloss[np.ix_(sy, sx)] * oblique
         holes = rng.random(grid.shape) < np.clip(p_hole * s, 0.0, 1.0)
         out[holes] = 0.0

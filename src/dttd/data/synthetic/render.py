@@ -29,6 +29,7 @@ __all__ = [
     "Scene",
     "TableLayout",
     "camera_intrinsics",
+    "check_range",
     "first_hits",
     "pixel_rays",
     "render_scene",
@@ -89,6 +90,15 @@ class Background:
         return (1 - w) * self.colors[0] + w * self.colors[1]
 
 
+def check_range(value, name: str) -> tuple[float, float]:
+    """``value`` as a ``(min, max)`` pair of floats with ``0 <= min <= max``; a ``ValueError``
+    naming ``name`` otherwise."""
+    values = tuple(float(x) for x in value)
+    if len(values) != 2 or not 0.0 <= values[0] <= values[1]:
+        raise ValueError(f"{name} must be a (min, max) pair with 0 <= min <= max, got {value}")
+    return values[0], values[1]
+
+
 @dataclass(frozen=True)
 class TableLayout:
     """How a tabletop scene is laid out and seen: the camera ``elevation_deg`` (min, max) above
@@ -107,13 +117,8 @@ class TableLayout:
     def __post_init__(self) -> None:
         for name in ("elevation_deg", "distance_m", "back_margin_m"):
             value = getattr(self, name)
-            if value is None and name == "back_margin_m":
-                continue
-            lo, hi = (float(x) for x in value) if len(value) == 2 else (1.0, 0.0)
-            if not 0.0 <= lo <= hi:
-                raise ValueError(f"TableLayout.{name} must be (min, max) with 0 <= min <= max, "
-                                 f"got {value}")  # fmt: skip
-            object.__setattr__(self, name, (lo, hi))
+            if value is not None or name != "back_margin_m":
+                object.__setattr__(self, name, check_range(value, f"TableLayout.{name}"))
         if not 0.0 <= self.marker_standing_probability <= 1.0:
             raise ValueError(f"TableLayout.marker_standing_probability must be in [0, 1], got "
                              f"{self.marker_standing_probability}")  # fmt: skip
