@@ -3,17 +3,19 @@
 # so that job is shared with ablation_gff); CDL on the CAD model.
 # Run with reuse of finished jobs:   make ablation   |   python -m dttd.reports run ablation_fusion
 # Or as a plain Hydra multirun:
-#   python src/train.py -m experiment=ablation_cpu cdl=cad seed=0,1 model=m2p1,m2p2,m2p4,m4p2,m8p4
+#   python src/train.py -m experiment=ablation_cpu cdl=cad seed=0,1,2 model=m2p1,m2p2,m2p4,m4p2,m8p4
 name: ablation_fusion
 title: "Fusion ablation: modality-fusion (m) and point-wise-fusion (p) layer counts"
 published: fusion
 per_object: true
 overrides:
   - cdl=cad
-  - seed=0,1
+  - seed=0,1,2
 rows:
   - {label: m2p1, published: m2p1, overrides: [model=m2p1]}
   - {label: m2p2, published: m2p2, overrides: [model=m2p2]}
   - {label: m2p4, published: m2p4, overrides: [model=m2p4]}
   - {label: m4p2, published: m4p2, overrides: [model=m4p2]}
   - {label: m8p4, published: m8p4, overrides: [model=m8p4]}
+claims:
+  - {claim: more fusion layers (m8p4) beat the fewest (m2p1), better: m8p4, than: m2p1}

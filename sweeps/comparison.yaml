@@ -8,14 +8,14 @@
 # comparison_noise.yaml.
 # Run with reuse of finished jobs:   make ablation   |   python -m dttd.reports run comparison
 # Or as a plain Hydra multirun, one command per row:
-#   python src/train.py -m experiment=ablation_cpu seed=0,1 model=m8p4 +gff=true cdl=cad
-#   python src/train.py -m experiment=ablation_cpu seed=0,1 model=densefusion
+#   python src/train.py -m experiment=ablation_cpu seed=0,1,2 model=m8p4 +gff=true cdl=cad
+#   python src/train.py -m experiment=ablation_cpu seed=0,1,2 model=densefusion
 name: comparison
 title: "DTTDNet against DenseFusion (the paper's main comparison)"
 published: comparison     # table in dttd.reports.published
 per_object: true          # also write the per-object table (paper Table 2 layout)
 overrides:
-  - seed=0,1
+  - seed=0,1,2
 rows:
   - label: DTTDNet (M8P4 + GFF)
     published: DTTDNet (M8P4 + GFF, CDL on CAD)
@@ -23,3 +23,5 @@ rows:
   - label: DenseFusion
     published: DenseFusion
     overrides: [model=densefusion]
+claims:
+  - {claim: DTTDNet beats DenseFusion, better: DTTDNet (M8P4 + GFF), than: DenseFusion}

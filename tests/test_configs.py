@@ -124,7 +124,7 @@ def test_paper_preset_uses_paper_widths():
     assert cfg.data.source == "synthetic" and cfg.trainer.devices == 8
 
 
-def test_data_group_defaults_to_tabletop_scenes_and_sweeps_keep_the_broader_mix():
+def test_data_group_defaults_to_tabletop_scenes_and_sweeps_use_the_dttd_like_tables():
     from dttd.data.synthetic import SyntheticConfig
 
     tabletop = {"table_probability": 1.0, "resting_pose": "upright", "texture_style": "distinct"}
@@ -134,16 +134,23 @@ def test_data_group_defaults_to_tabletop_scenes_and_sweeps_keep_the_broader_mix(
         assert cfg.data.source == "synthetic"
         assert {k: cfg.data.synthetic[k] for k in tabletop} == tabletop
         SyntheticConfig.from_dict(OmegaConf.to_container(cfg.data.synthetic))  # valid fields
-    # data=synthetic (and the sweep preset, whose finished jobs were measured on it) leave the
-    # generator's defaults: the 60/40 table/floating mix, any face down, repeating prints.
-    mix = _compose(["data=synthetic"]).data.synthetic
-    sweep = _compose(["experiment=ablation_cpu"]).data.synthetic
-    for synthetic in (mix, sweep):
-        assert not set(tabletop) & set(synthetic)
-    assert sweep.num_train_frames == 400
+    # data=synthetic leaves the generator's defaults: the 60/40 table/floating mix, any face
+    # down, repeating prints.
+    assert not set(tabletop) & set(_compose(["data=synthetic"]).data.synthetic)
+    # The sweep presets: the tabletop scenes with DTTD-Mobile's depth error, a fixed schedule,
+    # the main job's recipe, full training batches.
+    dttd_like = _compose(["data=synthetic_tabletop_dttd"]).data.synthetic
+    for preset, frames, epochs in (("ablation_cpu", 800, 3), ("ablation_smoke", 200, 1)):
+        cfg = _compose([f"experiment={preset}"])
+        assert {k: cfg.data.synthetic[k] for k in tabletop} == tabletop
+        assert cfg.data.synthetic.lidar == dttd_like.lidar
+        assert cfg.data.synthetic.camera_elevation_deg == dttd_like.camera_elevation_deg
+        assert cfg.data.synthetic.num_train_frames == frames and cfg.trainer.max_epochs == epochs
+        assert cfg.optim.cosine_over == "steps" and cfg.data.drop_last is True
+        assert cfg.model.copy_classifier == "appearance" and cfg.model.rotation_repr == "6d"
     # The command line still picks the data over the sweep preset's choice.
-    chosen = _compose(["experiment=ablation_cpu", "data=synthetic_tabletop"]).data.synthetic
-    assert {k: chosen[k] for k in tabletop} == tabletop and chosen.num_train_frames == 400
+    chosen = _compose(["experiment=ablation_cpu", "data=synthetic"]).data.synthetic
+    assert not set(tabletop) & set(chosen) and chosen.num_train_frames == 800
 
 
 def test_tiny_and_debug_presets_compose():

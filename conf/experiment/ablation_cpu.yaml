@@ -1,41 +1,40 @@
 # @package _global_
-# Sweep preset for `make ablation` on a 2-core CPU: the CPU preset's widths (experiment=cpu) on a
-# smaller synthetic dataset (400 training frames, ~1.7k instances), 64 points, 48-px crops, batch
-# 24 and 3 epochs (~215 optimiser steps: the main job's validation ADD reaches most of its gain in
-# its first 215 steps), fp32, so that every sweep of sweeps/ runs on 2 cores within the budget
-# the README states (`python -m dttd.reports estimate` gives the current estimate). Its figures
-# show trends at smoke scale, not the paper's numbers.
-# fp32, like the CPU preset: on CPUs without bf16 units (AVX512-BF16/AMX) bf16 autocast is several
-# times slower than fp32 (benchmarks/bench_model.py measures bf16 where it is native).
-# The sweeps were measured on `data=synthetic` (the broader scene mix), not the main job's
-# tabletop scenes: this keeps their job keys, so `make ablation` reuses the finished jobs.
+# Sweep preset for `make ablation` on a 2-core CPU: the main job's widths and rotation recipe
+# (experiment=cpu: 6D rotation, symmetry head, appearance copy classifier, 128 points, 48-px
+# crops, batch 32, fp32) on the DTTD-like tabletop scenes (data=synthetic_tabletop_dttd, where
+# rotation is learnable and the depth error at LiDAR strength 1 is DTTD-Mobile's), trained for a
+# fixed number of steps so that a job's figures do not depend on the machine's speed (the main
+# job's 13-minute budget would). 3 epochs of 800 training frames (about 310 optimiser steps) fit
+# every sweep of sweeps/ with 3 seeds into the 3 hours the README states on 2 cores
+# (`python -m dttd.reports estimate` gives the estimate for the current machine).
+# At this length the network learns position and the shape's orientation (its axis, a box's
+# yaw up to its symmetry), not yet which symmetric copy the print tells apart: ADD-S and the
+# shape-aware rotation error read learning here, ADD less so. The figures show trends at CPU
+# scale, not the paper's numbers.
 defaults:
   - cpu
-  - override /data: synthetic
+  - override /data: synthetic_tabletop_dttd
   - _self_
 
 preset: ablation_cpu
-preset_description: CPU widths, 400 synthetic training frames, 64 points, 3 epochs, fp32 (sweeps)
+preset_description: CPU widths and rotation recipe, DTTD-like tabletop scenes (800 training frames), 3 epochs (sweeps)
 
 data:
-  num_points: 64
-  crop_size: 48
-  num_model_points: 128
-  batch_size: 24
-  eval_batch_size: 64
-  cache_crops: none         # the measured sweep ran without the CPU preset's crop cache (job keys)
+  # A last partial batch (here 5 instances) crashed oneDNN's convolution backward on the
+  # development machine (torch 2.13 CPU, heap corruption): every training batch is full.
+  drop_last: true
   synthetic:
-    num_train_frames: 400
-    num_val_frames: 40
-    num_test_frames: 60
+    num_train_frames: 800
+    num_val_frames: 60
+    num_test_frames: 100
 
 optim:
-  cosine_over: steps        # epoch-bound jobs (the measured sweep's schedule, so its job keys)
+  cosine_over: steps        # a fixed schedule: the figures do not depend on the machine's speed
+  warmup_epochs: 0.3
 
 trainer:
   max_epochs: 3
-  max_time: "00:00:20:00"   # safety net only (3 epochs take 2-4 min): the test stage always runs
-  precision: 32-true
+  max_time: "00:00:30:00"   # a safety net only: the test stage always runs after it
   log_every_n_steps: 10
 
 extras:

@@ -34,7 +34,7 @@ def write_done_job(root: Path, job: Job, figures: dict, per_object: dict | None 
                    strength: float = 1.0, preset: str = "ablation_cpu",
                    baseline: dict | None = None, source: str = "synthetic") -> Path:  # fmt: skip
     """A finished job: ``figures`` is the pooled block, ``per_object`` name -> block,
-    ``instances`` (add, adds, depth_add) rows of per_instance.csv."""
+    ``instances`` (add, adds, depth_add) rows of per_instance.csv (no file when None)."""
     d = job_dir(root, job.key)
     (d / "test").mkdir(parents=True, exist_ok=True)
     per_object = per_object or {"mac_cheese_modified": figures}
@@ -46,13 +46,22 @@ def write_done_job(root: Path, job: Job, figures: dict, per_object: dict | None 
     rows = [{"object": k, **v} for k, v in per_object.items()]
     rows += [{"object": "all (pooled)", **figures}, {"object": "mean of objects", **figures}]
     (d / "test" / "per_object.json").write_text(json.dumps(rows))
-    with open(d / "test" / "per_instance.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["frame", "obj_id", "name", "add", "adds", "add_s", "depth_add"])
-        for i, (add, adds, depth) in enumerate(instances or [(0.02, 0.01, 0.2)]):
-            w.writerow(
-                [f"synthetic_test/data/{i:05d}", 0, "mac_cheese_modified", add, adds, add, depth]
-            )
+    if instances is not None:
+        with open(d / "test" / "per_instance.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["frame", "obj_id", "name", "add", "adds", "add_s", "depth_add"])
+            for i, (add, adds, depth) in enumerate(instances):
+                w.writerow(
+                    [
+                        f"synthetic_test/data/{i:05d}",
+                        0,
+                        "mac_cheese_modified",
+                        add,
+                        adds,
+                        add,
+                        depth,
+                    ]
+                )
     config = {"preset": preset, "preset_description": "test preset", "seed": int(job.seed or 0),
               "data": {"source": source, "num_points": 128, "crop_size": 64,
                        "synthetic": {"num_train_frames": 240, "num_val_frames": 30,

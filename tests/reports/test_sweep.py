@@ -14,6 +14,7 @@ from dttd.reports.sweep import (
     KeyCache,
     RunOptions,
     assign_keys,
+    batch_command,
     expand,
     job_overrides,
     job_status,
@@ -32,12 +33,13 @@ SWEEPS = ("ablation_gff", "ablation_cdl", "ablation_fusion", "robustness_noise")
 
 
 @pytest.mark.parametrize("name", SWEEPS)
-def test_every_sweep_file_parses_with_two_seeds_and_known_published_rows(name):
+def test_every_sweep_file_parses_with_three_seeds_and_known_published_rows(name):
     spec = load_sweep(name)
     assert spec.name == name and spec.path == SWEEPS_DIR / f"{name}.yaml"
     jobs = expand(spec, "cpu")
     seeds = {j.seed for j in jobs}
-    assert len(seeds) >= 2
+    assert len(seeds) >= 3  # what a paired difference with an interval needs at the least
+    assert {j.seed for j in expand(spec, "smoke")} == {"0"}  # the smoke scale: one seed
     assert {j.row for j in jobs} == {r.label for r in spec.rows}
     for row in spec.rows:
         if row.published is not None:
@@ -52,8 +54,11 @@ def test_sweeps_cover_the_spec():
     assert {o for ov in cdl for o in ov} == {"cdl=depth", "cdl=cad", "cdl=none"}
     robustness = expand(load_sweep("robustness_noise"), "cpu")
     strengths = {float(dict(j.params)["data.synthetic.lidar.strength"]) for j in robustness}
-    assert min(strengths) <= 0.03 and max(strengths) >= 1.0  # depth-ADD ~0.01 m .. >0.25 m
-    assert len({j.row for j in robustness}) >= 3
+    # 5 levels, depth-ADD ~0.01 m .. ~0.4 m on the DTTD-like tables, the DTTD-like level among them
+    assert len(strengths) >= 5 and min(strengths) <= 0.03 and max(strengths) >= 2.0
+    assert 1.0 in strengths
+    assert all("data=synthetic_tabletop_dttd" in j.overrides for j in robustness)
+    assert {j.row for j in robustness} == {"M8P4 + GFF", "M8P4"}
     comparison = expand(load_sweep("comparison"), "cpu")
     assert {j.row for j in comparison} == {"DTTDNet (M8P4 + GFF)", "DenseFusion"}
     noisy = expand(load_sweep("comparison_noise"), "cpu")
@@ -65,7 +70,7 @@ def test_sweeps_cover_the_spec():
 def test_expansion_order_params_and_replace():
     spec = load_sweep("robustness_noise")
     jobs = expand(spec, "tiny", replace=["seed=0", "data.synthetic.lidar.strength=0.1,1.0"])
-    assert len(jobs) == 3 * 2
+    assert len(jobs) == 2 * 2
     first = jobs[0]
     assert first.row == "M8P4 + GFF" and first.seed == "0"
     assert first.params == (("data.synthetic.lidar.strength", "0.1"),)
@@ -88,7 +93,7 @@ def test_multirun_commands_expand_to_the_same_jobs():
     (command,) = multirun_commands(spec, "cpu")[:1]
     args = shlex.split(command)
     assert args[:3] == ["python", "src/train.py", "-m"]
-    assert "seed=0,1" in args and "cdl=depth" in args
+    assert "seed=0,1,2" in args and "cdl=depth" in args
 
 
 def test_job_keys_follow_the_composed_config(tmp_path):
@@ -137,16 +142,32 @@ def test_a_job_another_live_runner_holds_is_not_planned(tmp_path):
     assert plan_run([job], {}, tmp_path, "cpu", tmp_path).todo == [job]
 
 
-def test_launch_command_resumes_and_supports_a_launcher(tmp_path):
+def test_launch_command_resumes_and_the_batch_command_hands_a_job_list_to_a_launcher(tmp_path):
     job = Job("a", "r", (), "0", ("experiment=tiny", "seed=0"), "k")
     command = launch_command(job, tmp_path)
     assert command[-1] == f"hydra.run.dir={tmp_path}" and "-m" not in command
     (tmp_path / "checkpoints").mkdir()
     (tmp_path / "checkpoints" / "last.ckpt").write_bytes(b"")
-    command = launch_command(job, tmp_path, launcher="submitit_slurm")
-    assert f"ckpt_path={tmp_path / 'checkpoints' / 'last.ckpt'}" in command
-    assert "-m" in command and "hydra/launcher=submitit_slurm" in command
-    assert f"hydra.sweep.dir={tmp_path}" in command
+    assert f"ckpt_path={tmp_path / 'checkpoints' / 'last.ckpt'}" in launch_command(job, tmp_path)
+    options = RunOptions(launcher="slurm_gpu", launcher_options=("hydra.launcher.partition=gpu",))
+    command = batch_command(tmp_path / "list.json", tmp_path / "jobs", options)
+    assert command[2:] == [
+        "-m", "hydra/sweeper=job_list", f"hydra.sweeper.jobs_file={tmp_path / 'list.json'}",
+        "hydra/launcher=slurm_gpu", f"hydra.sweep.dir={tmp_path / 'jobs'}",
+        "hydra.launcher.partition=gpu",
+    ]  # fmt: skip
+
+
+def test_job_list_sweeper_rejects_a_bad_list_naming_the_file(tmp_path):
+    from hydra_plugins.dttd_job_list_sweeper.job_list_sweeper import read_jobs_file
+
+    path = tmp_path / "list.json"
+    for text, problem in (("[", "cannot read"), ("[]", "non-empty"), ('[{"subdir": "k"}]', "overrides"),
+                          ('[{"overrides": []}]', "subdir")):  # fmt: skip
+        path.write_text(text)
+        with pytest.raises(ValueError, match=problem) as err:
+            read_jobs_file(path)
+        assert str(path) in str(err.value)
 
 
 def test_a_failing_job_is_recorded_and_tabled_as_failed(tmp_path):
@@ -161,3 +182,23 @@ def test_a_failing_job_is_recorded_and_tabled_as_failed(tmp_path):
     assert job_status(tmp_path / "jobs" / "bad").state == "failed"
     table = build_table(load_sweep("ablation_gff"), collect([job], tmp_path), tmp_path)
     assert table.rows[0].state == "failed"
+
+
+def test_a_job_failing_in_a_launcher_batch_is_recorded_and_the_others_still_run(tmp_path):
+    from dttd.reports.sweep import Plan, launch_batch
+
+    missing = tmp_path / "no_such_dataset"
+    bad = Job(
+        "t", "bad", (), "0", ("experiment=tiny", "data=dttd_mobile", f"data.root={missing}"), "bad"
+    )
+    good = Job("t", "good", (), "0", ("experiment=tiny", "trainer.max_epochs=1"), "good")
+    plan = Plan([bad, good], [bad, good], [], [], [], 1.0, 1.0)
+    runtime = (*RunOptions().runtime, f"paths.data_dir={tmp_path / 'data'}")
+    lines: list[str] = []
+    options = RunOptions(runtime=runtime, launcher="basic", timeout=300, threads=1)
+    results = launch_batch(plan, tmp_path, options, lines.append)
+    assert results["bad"].state == "failed" and results["good"].state == "done"
+    record = json.loads((tmp_path / "jobs" / "bad" / "job.json").read_text())
+    assert record["status"] == "failed" and record["launcher"] == "basic"
+    error = tmp_path / "jobs" / "bad" / "launch_error.txt"
+    assert "DTTDDataModule" in error.read_text() and any(str(error) in line for line in lines)

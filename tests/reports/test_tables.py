@@ -248,3 +248,116 @@ def test_paper_objects_are_the_generators_objects():
     from dttd.reports.published import DTTD_MOBILE_OBJECTS
 
     assert {spec.id: spec.name for spec in OBJECTS.values()} == DTTD_MOBILE_OBJECTS
+
+
+# --------------------------------------------------------------------------------------------
+# Intervals and the paper's claims
+# --------------------------------------------------------------------------------------------
+def _instances(seed: int, factor: float = 1.0, n: int = 120) -> list[tuple[float, float, float]]:
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    add = rng.exponential(0.03, n) * factor
+    return [(float(a), float(a) / 2, 0.2) for a in add]
+
+
+def _claim_spec(claims, rows=("M8P4", "M8P4 + GFF")):
+    from dttd.reports.sweep import ClaimSpec
+
+    return SweepSpec(
+        name="ablation_gff",
+        title="GFF ablation",
+        rows=tuple(RowSpec(r, (), r) for r in rows),
+        published_table="gff",
+        claims=tuple(ClaimSpec(*c) for c in claims),
+    )
+
+
+def test_cells_show_the_runs_figure_with_its_bootstrap_interval(tmp_path):
+    jobs = [_job("M8P4", str(s), f"a{s}") for s in range(3)]
+    for s, job in enumerate(jobs):
+        write_done_job(tmp_path, job, block(60.0 + s, 80.0, 10.0, 50.0), instances=_instances(s))
+    table = build_table(SPEC, collect(jobs, tmp_path))
+    row = next(r for r in table.rows if r.label == "M8P4")
+    interval = row.interval("add_auc")
+    assert interval is not None and interval.seeds == 3 and interval.instances == 120
+    md = to_markdown(table)
+    assert f"61.00 [{interval.lo:.2f}, {interval.hi:.2f}]" in md
+    assert "bootstrap over seeds and test instances" in md
+    lines = list(csv.DictReader(io.StringIO(to_csv(table))))
+    m8p4 = next(line for line in lines if line["variant"] == "M8P4")
+    assert float(m8p4["add_auc_ci_lo"]) == pytest.approx(interval.lo, rel=1e-5)
+    assert m8p4["mssd_ar_ci_lo"] == ""  # no per-instance figure: mean ± std only
+
+
+def test_claims_are_paired_differences_with_the_papers_difference_beside(tmp_path):
+    from dttd.reports.tables import build_claims, claims_csv, claims_markdown
+
+    jobs = []
+    for s in range(3):
+        base, gff = _job("M8P4", str(s), f"a{s}"), _job("M8P4 + GFF", str(s), f"b{s}")
+        write_done_job(tmp_path, base, block(60.0, 80.0, 10.0, 50.0), instances=_instances(s))
+        write_done_job(
+            tmp_path, gff, block(62.0, 81.0, 11.0, 51.0), instances=_instances(s, factor=0.9)
+        )
+        jobs += [base, gff]
+    spec = _claim_spec([("GFF helps", "M8P4 + GFF", "M8P4"), ("GFF hurts", "M8P4", "M8P4 + GFF")])
+    claims = build_claims(spec, build_table(spec, collect(jobs, tmp_path)))
+    helps = [c for c in claims if c.claim.claim == "GFF helps"]
+    assert [c.key for c in helps] == ["add_auc", "adds_auc"]
+    assert helps[0].reading == "reproduced" and helps[0].measured.seeds == 3
+    assert helps[0].published == pytest.approx(73.31 - 72.03)
+    hurts = next(c for c in claims if c.claim.claim == "GFF hurts")
+    assert hurts.reading == "not reproduced (reversed)"
+    md = claims_markdown("claims", claims)
+    assert "+1.28" in md and "reproduced" in md and "paired" in md
+    assert "ablation_gff" in claims_csv(claims, "ablation_gff")
+
+
+def test_claims_without_both_rows_say_why_and_growth_reads_the_swept_extremes(tmp_path):
+    from dttd.reports.sweep import ClaimSpec
+    from dttd.reports.tables import build_claims
+
+    key = "data.synthetic.lidar.strength"
+    spec = SweepSpec(
+        name="noise", title="noise", rows=(RowSpec("A"), RowSpec("B"), RowSpec("C")),
+        claims=(ClaimSpec("A beats B, more with noise", "A", "B", key), ClaimSpec("A beats C", "A", "C")),
+    )  # fmt: skip
+    jobs = []
+    for strength, factor in (("0.03", 0.99), ("1.0", 0.95), ("2.0", 0.7)):
+        for s in range(3):
+            a = Job("noise", "A", ((key, strength),), str(s), (), f"a{strength}{s}")
+            b = Job("noise", "B", ((key, strength),), str(s), (), f"b{strength}{s}")
+            inst = _instances(s + 10 * len(strength))
+            write_done_job(tmp_path, b, block(50, 80, 1, 1), instances=inst)
+            write_done_job(
+                tmp_path, a, block(50, 80, 1, 1), instances=[(x * factor, y, z) for x, y, z in inst]
+            )
+            jobs += [a, b]  # fmt: skip
+    claims = build_claims(spec, build_table(spec, collect(jobs, tmp_path)))
+    growth = [c for c in claims if " vs " in c.where]
+    assert [c.where for c in growth] == ["strength 2.0 vs 0.03"] * 2
+    assert growth[0].reading == "reproduced" and growth[0].published is None
+    missing = [c for c in claims if c.claim.than == "C"]
+    assert missing and all(c.measured is None for c in missing)
+    assert all(c.reading == "row not in this sweep's results" for c in missing)
+
+
+def test_sweep_files_name_claims_by_their_row_labels(tmp_path):
+    from dttd.reports.sweep import load_sweep
+
+    for name in ("ablation_gff", "ablation_cdl", "ablation_fusion", "comparison", "comparison_noise",
+                 "robustness_noise"):  # fmt: skip
+        assert load_sweep(name).claims, name
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(
+        "name: bad\nrows: [{label: A}, {label: B}]\nclaims: [{claim: x, better: A, than: Z}]\n"
+    )
+    with pytest.raises(ValueError, match="not a row label"):
+        load_sweep(bad)
+    bad.write_text(
+        "name: bad\nrows: [{label: A}, {label: B}]\n"
+        "claims: [{claim: x, better: A, than: B, grows_with: seed}]\n"
+    )
+    with pytest.raises(ValueError, match="not a swept key"):
+        load_sweep(bad)

@@ -53,20 +53,21 @@ def test_rerun_reuses_finished_jobs_and_tables_rebuild_without_training(
     assert main(["tables", *common, "--reports", str(tmp_path / "r2")]) == 0
     assert "2 rows (+ baseline), 2 incomplete" in capsys.readouterr().out
     md = (tmp_path / "r2" / "ablation_gff.md").read_text()
-    assert md.count("1/2 seeds; seed=1: missing (not run)") == 2
+    assert md.count("1/3 seeds; seed=1: missing (not run); seed=2: missing (not run)") == 2
 
 
 @pytest.mark.slow
 def test_every_sweep_runs_at_tiny_scale_with_shared_jobs_run_once(tmp_path):
-    """Every sweep, one seed, two noise strengths: 13 distinct jobs serve 22 table cells (the
-    comparison tables' DTTDNet rows are the GFF and robustness tables' M8P4 + GFF jobs)."""
+    """Every sweep, one seed, two noise strengths: 12 distinct jobs serve 20 table cells (the
+    ablation tables' jobs are the noise sweeps' strength-1.0 jobs, the comparison tables'
+    DTTDNet rows the GFF and robustness tables' M8P4 + GFF jobs)."""
     reports = tmp_path / "reports"
     proc = run_reports("run", "--scale", "tiny", "--set", "seed=0",
                        "--set", "data.synthetic.lidar.strength=0.1,1.0",
                        "--root", str(tmp_path / "sweeps"), "--reports", str(reports),
                        "--data-dir", str(tmp_path / "data"), "--threads", "1", timeout=1800)  # fmt: skip
-    assert "13 distinct jobs (22 table cells; 5 jobs serve several tables)" in proc.stdout
-    assert len(list((tmp_path / "sweeps" / "jobs").iterdir())) == 13
+    assert "12 distinct jobs (20 table cells; 4 jobs serve several tables)" in proc.stdout
+    assert len(list((tmp_path / "sweeps" / "jobs").iterdir())) == 12
     for name in (
         "ablation_gff",
         "ablation_cdl",
@@ -83,3 +84,31 @@ def test_every_sweep_runs_at_tiny_scale_with_shared_jobs_run_once(tmp_path):
                  "ablation_fusion_accuracy_curves", "ablation_cdl_accuracy_curves"):  # fmt: skip
         assert (reports / "figures" / f"{name}.png").is_file(), name
     assert not (reports / "robustness_noise_per_object.md").exists()
+
+
+def test_the_runner_hands_every_pending_job_to_the_joblib_launcher_in_one_multirun(tmp_path):
+    """Two tiny jobs (the GFF sweep, one seed) through Hydra's joblib launcher, 2 at a time, in
+    one multirun: both results land in their job directories, and a rerun finds them done."""
+    root, data = tmp_path / "sweeps", tmp_path / "data"
+    common = ["ablation_gff", "--scale", "tiny", "--set", "seed=0", "--root", str(root),
+              "--data-dir", str(data), "--no-figures"]  # fmt: skip
+    proc = run_reports("run", *common, "--reports", str(tmp_path / "r1"), "--threads", "1",
+                       "--launcher", "joblib", "--launcher-option", "hydra.launcher.n_jobs=2")  # fmt: skip
+    assert "handing 2 jobs to the joblib launcher in one multirun" in proc.stdout
+    (launch,) = root.glob("launches/*.json")
+    assert len(json.loads(launch.read_text())) == 2
+    log = launch.with_suffix(".log").read_text()
+    assert "Joblib.Parallel(n_jobs=2" in log  # one multirun, both jobs in one parallel batch
+    jobs = sorted((root / "jobs").glob("*/job.json"))
+    assert len(jobs) == 2
+    for record_path in jobs:
+        record = json.loads(record_path.read_text())
+        assert record["status"] == "done" and record["launcher"] == "joblib"
+        assert (record_path.parent / "test" / "metrics.json").is_file()
+    rerun = run_reports("run", *common, "--reports", str(tmp_path / "r2"), "--launcher", "joblib")
+    assert "2 finished, 0 to run" in rerun.stdout and "handing" not in rerun.stdout
+    rows = list(csv.DictReader(open(tmp_path / "r2" / "ablation_gff.csv")))
+    assert [(r["variant"], r["state"]) for r in rows[:2]] == [
+        ("M8P4", "done"),
+        ("M8P4 + GFF", "done"),
+    ]

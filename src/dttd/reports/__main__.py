@@ -4,6 +4,7 @@
     python -m dttd.reports tables [SWEEP ...] [--scale ...]           # rebuild reports, run nothing
     python -m dttd.reports estimate [SWEEP ...] [--scale ...]         # what `run` would do, how long
     python -m dttd.reports multirun SWEEP [--scale ...]               # equivalent plain Hydra multiruns
+    python -m dttd.reports snapshot [SWEEP ...] [--scale ...]         # tables -> docs/results/<scale>/
 
 SWEEP is a name in ``sweeps/`` (default: every file there) or a path. Sweep outputs go to
 ``outputs/sweeps/<scale>/jobs/<key>/`` (``--root``), reports to ``reports/<scale>/``
@@ -42,7 +43,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m dttd.reports", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     sub = p.add_subparsers(dest="command", required=True)
-    for name in ("run", "tables", "estimate", "multirun"):
+    for name in ("run", "tables", "estimate", "multirun", "snapshot"):
         s = sub.add_parser(name)
         s.add_argument("sweeps", nargs="*", default=list(DEFAULT_SWEEPS))
         s.add_argument("--scale", choices=sorted(SCALES), default="cpu")
@@ -53,9 +54,17 @@ def _parser() -> argparse.ArgumentParser:
         s.add_argument("--data-dir", type=Path, default=None,
                        help="where synthetic datasets are generated (paths.data_dir)")  # fmt: skip
         s.add_argument("--no-figures", action="store_true")
+    sub.choices["snapshot"].add_argument(
+        "--out", type=Path, default=None, help="snapshot folder (default docs/results/<scale>)"
+    )
     run = sub.choices["run"]
     run.add_argument("--runtime", action="append", default=[], help="result-neutral override")
-    run.add_argument("--launcher", default=None, help="Hydra launcher, e.g. submitit_slurm")
+    run.add_argument("--launcher", default=None,
+                     help="Hydra launcher (joblib, slurm_gpu, submitit_slurm, ...): every pending "
+                          "job goes to it in one multirun")  # fmt: skip
+    run.add_argument("--launcher-option", action="append", default=[], dest="launcher_options",
+                     help="a hydra.launcher.* setting, e.g. hydra.launcher.n_jobs=2 or "
+                          "hydra.launcher.partition=gpu")  # fmt: skip
     run.add_argument("--timeout", type=float, default=None, help="seconds per job")
     run.add_argument("--threads", type=int, default=None, help="OMP threads per job")
     return p
@@ -126,10 +135,25 @@ def main(argv: list[str] | None = None) -> int:
         options = RunOptions(
             runtime=_runtime(args, data_dir),
             launcher=args.launcher,
+            launcher_options=tuple(args.launcher_options),
             timeout=args.timeout,
             threads=args.threads,
         )
         run_jobs(plan, root, options, echo=lambda line: print(line, flush=True))
+    if args.command == "snapshot":
+        from dttd.reports.snapshot import write_snapshot
+
+        out = args.out or REPO / "docs" / "results" / args.scale
+        command = ["python", "-m", "dttd.reports", *(argv if argv is not None else sys.argv[1:])]
+        files = write_snapshot(
+            lambda tmp: build_reports(
+                specs, jobs, root, tmp, args.scale, figures=not args.no_figures
+            ),
+            out,
+            command,
+        )
+        print(f"Snapshot in {out} ({len(files)} files)")
+        return 0
     report = build_reports(specs, jobs, root, reports_dir, args.scale, figures=not args.no_figures)
     print(f"Reports in {reports_dir} ({len(report.files)} files):")
     for name, table in report.tables.items():

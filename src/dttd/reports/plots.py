@@ -14,7 +14,6 @@ run's ``config_resolved.yaml``.
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -29,6 +28,7 @@ import numpy as np
 import torch
 
 from dttd.reports.published import PUBLISHED_DEPTH_ADD
+from dttd.reports.stats import read_per_instance
 from dttd.reports.tables import BASELINE_LABEL
 
 __all__ = [
@@ -55,20 +55,6 @@ def save_figure(fig, out_base: str | os.PathLike) -> list[Path]:
     fig.savefig(paths[1], bbox_inches="tight")
     plt.close(fig)
     return paths
-
-
-def read_per_instance(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """``test/per_instance.csv`` -> ``{"add", "adds", "add_s", "depth_add": (n,) float64 metres,
-    "obj_id": (n,) int64, "name": (n,) str}`` (non-finite distances are failures)."""
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
-    out: dict[str, np.ndarray] = {
-        k: np.array([float(r[k]) for r in rows], dtype=np.float64)
-        for k in ("add", "adds", "add_s", "depth_add")
-    }
-    out["obj_id"] = np.array([int(r["obj_id"]) for r in rows], dtype=np.int64)
-    out["name"] = np.array([r["name"] for r in rows], dtype=object)
-    return out
 
 
 def pooled_instances(paths: Sequence[str | os.PathLike]) -> dict[str, np.ndarray]:
@@ -155,26 +141,37 @@ def shadow_plot(
 
 
 def robustness_plot(
-    points: Mapping[str, Sequence[tuple[float, float, float | None]]], metric_name: str = "ADD AUC"
+    points: Mapping[str, Sequence[tuple[float, float, Any]]], metric_name: str = "ADD AUC"
 ):
-    """``points``: label -> [(mean depth-ADD m, mean metric, std or None), ...] -> the figure."""
+    """``points``: label -> [(mean depth-ADD m, mean metric, spread), ...] -> the figure; the
+    spread is a std over seeds, a ``(lo, hi)`` interval, or None."""
     fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    intervals = False
     for label, pts in points.items():
-        pts = sorted(p for p in pts if p[0] is not None and p[1] is not None)
+        pts = sorted((p for p in pts if p[0] is not None and p[1] is not None), key=lambda p: p[0])
         if not pts:
             continue
         x, y = [p[0] for p in pts], [p[1] for p in pts]
-        err = [p[2] or 0.0 for p in pts]
+        lower, upper = [], []
+        for _, mean, spread in pts:
+            if isinstance(spread, tuple):
+                intervals = True
+                lower.append(max(0.0, mean - spread[0]))
+                upper.append(max(0.0, spread[1] - mean))
+            else:
+                lower.append(spread or 0.0)
+                upper.append(spread or 0.0)
         # The trivial baseline as a reference line, not a method.
         style: dict[str, Any] = (
             dict(color="0.45", linestyle="--") if label == BASELINE_LABEL else {}
         )
-        ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=label, **style)
+        ax.errorbar(x, y, yerr=[lower, upper], marker="o", capsize=3, label=label, **style)
+    spread_text = "95 % interval over seeds and instances" if intervals else "± std over seeds"
     _reference_lines(ax)
     ax.set(
         xscale="log", xlabel="mean depth-ADD of the test set (m)", ylabel=f"{metric_name} (x100)"
     )
-    ax.set_title(f"{metric_name} against depth noise (mean ± std over seeds)", fontsize=10)
+    ax.set_title(f"{metric_name} against depth noise (mean, {spread_text})", fontsize=10)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both", lw=0.4)
     return fig

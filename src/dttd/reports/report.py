@@ -14,7 +14,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dttd.reports.sweep import Job, KeyCache, SweepSpec, assign_keys, expand
-from dttd.reports.tables import JobResult, Table, build_table, collect, write_table_files
+from dttd.reports.tables import (
+    ClaimResult,
+    JobResult,
+    Table,
+    build_claims,
+    build_table,
+    claims_csv,
+    claims_markdown,
+    collect,
+    write_table_files,
+)
 
 __all__ = ["Report", "build_reports", "expand_all"]
 
@@ -28,6 +38,7 @@ class Report:
 
     out_dir: Path
     tables: dict[str, Table] = field(default_factory=dict)
+    claims: dict[str, list[ClaimResult]] = field(default_factory=dict)
     files: list[Path] = field(default_factory=list)
     skipped: dict[str, str] = field(default_factory=dict)
 
@@ -113,7 +124,7 @@ def _robustness_figures(report: Report, table: Table) -> None:
         points = {}
         for label in labels:
             points[label] = [
-                (row.stat("depth_add")[0], *row.stat("add_auc"))
+                (row.stat("depth_add")[0], row.stat("add_auc")[0], _spread(row, "add_auc"))
                 for row in table.rows
                 if row.label == label and row.finished
             ]
@@ -124,6 +135,12 @@ def _robustness_figures(report: Report, table: Table) -> None:
     # Named by the table: several sweeps over the noise strength each get their own figures.
     _figure(report, f"{table.name}_shadow_add_vs_depth_add", shadow)
     _figure(report, f"{table.name}_add_auc_vs_depth_add", summary)
+
+
+def _spread(row, key: str):
+    """A row's 95 % bootstrap interval ``(lo, hi)`` where it has one, else its seed std."""
+    interval = row.interval(key)
+    return (interval.lo, interval.hi) if interval is not None else row.stat(key)[1]
 
 
 def _gff_job(tables: Sequence[Table]) -> JobResult | None:
@@ -175,6 +192,20 @@ def _model_figures(report: Report, tables: Sequence[Table]) -> None:
     _figure(report, "attention_maps", attention)
 
 
+def _all_claims(report: Report, out: Path) -> list[Path]:
+    """``claims.{md,csv}``: every sweep's claims in one table (the README's summary)."""
+    from dttd.utils.io import atomic_write_text
+
+    every = [c for claims in report.claims.values() for c in claims]
+    csv_parts = [claims_csv(c, name) for name, c in report.claims.items() if c]
+    header, *_ = csv_parts[0].splitlines()
+    lines = [header] + [line for part in csv_parts for line in part.splitlines()[1:]]
+    return [
+        atomic_write_text(out / "claims.md", claims_markdown("The paper's claims", every)),
+        atomic_write_text(out / "claims.csv", "\n".join(lines) + "\n"),
+    ]
+
+
 def _index(report: Report, scale: str, root: Path) -> str:
     lines = [
         f"# Ablation reports ({scale} scale)",
@@ -188,6 +219,8 @@ def _index(report: Report, scale: str, root: Path) -> str:
         gaps = sum(s != "done" for s in states)
         note = f" ({gaps} of {len(states)} rows incomplete)" if gaps else ""
         lines.append(f"- `{name}.md` / `.tex` / `.csv`: {table.title}{note}")
+    if any(report.claims.values()):
+        lines.append("- `claims.md` / `.csv`: the paper's claims as paired differences")
     lines += ["", "## Figures"]
     lines += [
         f"- `{p.relative_to(report.out_dir)}`"
@@ -215,7 +248,12 @@ def build_reports(
     for spec in specs:
         table = build_table(spec, results, root)
         report.tables[spec.name] = table
-        report.files += write_table_files(table, out, per_object=spec.per_object)
+        report.claims[spec.name] = build_claims(spec, table)
+        report.files += write_table_files(
+            table, out, per_object=spec.per_object, claims=report.claims[spec.name]
+        )
+    if any(report.claims.values()):
+        report.files += _all_claims(report, out)
     if figures:
         for spec in specs:
             table = report.tables[spec.name]

@@ -40,6 +40,8 @@ from dttd.utils.io import atomic_write_text
 
 __all__ = [
     "SCALES",
+    "SCALE_REPLACEMENTS",
+    "ClaimSpec",
     "Job",
     "RowSpec",
     "RunOptions",
@@ -61,14 +63,19 @@ SWEEPS_DIR = REPO / "sweeps"
 TRAIN_SCRIPT = REPO / "src" / "train.py"
 
 #: Scale name -> the overrides that select it (part of every job's identity). The tiny scale
-#: is the cpu scale's smoke test, so it sweeps the same data (ablation_cpu selects
-#: ``data=synthetic``; ``experiment=tiny`` alone keeps the main job's tabletop scenes): the
-#: ablation tables and the robustness sweep then share their identical jobs at both scales.
+#: (the tests') sweeps the same data as the cpu and smoke scales (ablation_cpu selects
+#: ``data=synthetic_tabletop_dttd``; ``experiment=tiny`` alone keeps the main job's tabletop
+#: scenes): the ablation tables and the noise sweeps then share their identical jobs.
 SCALES: dict[str, tuple[str, ...]] = {
     "cpu": ("experiment=ablation_cpu",),
+    "smoke": ("experiment=ablation_smoke",),
     "paper": ("experiment=paper",),
-    "tiny": ("experiment=tiny", "data=synthetic"),
+    "tiny": ("experiment=tiny", "data=synthetic_tabletop_dttd"),
 }
+
+#: Scale name -> overrides that replace a sweep file's own (``--set``): the smoke scale runs one
+#: seed of every sweep.
+SCALE_REPLACEMENTS: dict[str, tuple[str, ...]] = {"smoke": ("seed=0",)}
 
 #: Overrides added to every launched job that do not change its result (not part of the key).
 RUNTIME_OVERRIDES: tuple[str, ...] = ("logger=csv", "callbacks.progress_bar.refresh_rate=0")
@@ -81,10 +88,20 @@ _IGNORED_CALLBACKS = ("progress_bar", "model_summary", "text_progress")
 #: cpu: the median ablation_cpu job of a full `make ablation` on the 2-core development machine
 #: (34 jobs, 74-128 s each, median 104 s; 2026-12-13); tiny: a tiny job there.
 #: paper: a guess for one GPU (100 epochs of DTTD-Mobile), refined by the first finished job.
-MEASURED_JOB_SECONDS: dict[str, float] = {"cpu": 104.0, "tiny": 20.0, "paper": 6 * 3600.0}
+MEASURED_JOB_SECONDS: dict[str, float] = {
+    "cpu": 170.0,
+    "smoke": 60.0,
+    "tiny": 20.0,
+    "paper": 6 * 3600.0,
+}
 #: Seconds to generate one synthetic dataset at each scale (the first job on it pays them):
 #: cpu: 500 frames of 320x240 in 16-17 s with 2 workers, plus indexing.
-MEASURED_DATASET_SECONDS: dict[str, float] = {"cpu": 25.0, "tiny": 5.0, "paper": 600.0}
+MEASURED_DATASET_SECONDS: dict[str, float] = {
+    "cpu": 40.0,
+    "smoke": 12.0,
+    "tiny": 5.0,
+    "paper": 600.0,
+}
 
 
 # --------------------------------------------------------------------------------------------
@@ -100,6 +117,18 @@ class RowSpec:
 
 
 @dataclass(frozen=True)
+class ClaimSpec:
+    """A claim of the paper that a sweep tests: row ``better`` beats row ``than`` (paired, at
+    every swept value); with ``grows_with`` (a swept key) also that the advantage is larger at
+    the key's largest value than at its smallest."""
+
+    claim: str
+    better: str
+    than: str
+    grows_with: str | None = None
+
+
+@dataclass(frozen=True)
 class SweepSpec:
     """A parsed sweep file (see ``sweeps/README.md`` for the format)."""
 
@@ -110,6 +139,7 @@ class SweepSpec:
     published_table: str | None = None
     per_object: bool = True
     path: Path | None = None
+    claims: tuple[ClaimSpec, ...] = ()
 
 
 def load_sweep(path_or_name: str | os.PathLike) -> SweepSpec:
@@ -121,7 +151,7 @@ def load_sweep(path_or_name: str | os.PathLike) -> SweepSpec:
         known = sorted(p.stem for p in SWEEPS_DIR.glob("*.yaml"))
         raise ValueError(f"no sweep file {path} (sweeps in {SWEEPS_DIR}: {known})")
     raw = yaml.safe_load(path.read_text()) or {}
-    unknown = set(raw) - {"name", "title", "published", "overrides", "rows", "per_object"}
+    unknown = set(raw) - {"name", "title", "published", "overrides", "rows", "per_object", "claims"}
     if unknown:
         raise ValueError(f"{path}: unknown keys {sorted(unknown)}")
     if not raw.get("rows"):
@@ -140,6 +170,24 @@ def load_sweep(path_or_name: str | os.PathLike) -> SweepSpec:
     labels = [r.label for r in rows]
     if len(set(labels)) != len(labels):
         raise ValueError(f"{path}: row labels must be unique, got {labels}")
+    claims = []
+    for i, claim in enumerate(raw.get("claims") or ()):
+        fields = {"claim", "better", "than", "grows_with"}
+        if not isinstance(claim, Mapping) or not {"claim", "better", "than"} <= set(claim):
+            raise ValueError(f"{path}: claims[{i}] needs 'claim', 'better' and 'than'")
+        if set(claim) - fields:
+            raise ValueError(f"{path}: claims[{i}]: unknown keys {sorted(set(claim) - fields)}")
+        for side in ("better", "than"):
+            if claim[side] not in labels:
+                raise ValueError(
+                    f"{path}: claims[{i}].{side} {claim[side]!r} is not a row label {labels}"
+                )
+        grows = claim.get("grows_with")
+        if grows is not None and not any(_key_of(o) == grows for o in raw.get("overrides") or ()):
+            raise ValueError(f"{path}: claims[{i}].grows_with {grows!r} is not a swept key")
+        claims.append(
+            ClaimSpec(str(claim["claim"]), str(claim["better"]), str(claim["than"]), grows)
+        )
     return SweepSpec(
         name=str(raw.get("name", path.stem)),
         title=str(raw.get("title", path.stem)),
@@ -148,6 +196,7 @@ def load_sweep(path_or_name: str | os.PathLike) -> SweepSpec:
         published_table=raw.get("published"),
         per_object=bool(raw.get("per_object", True)),
         path=path,
+        claims=tuple(claims),
     )
 
 
@@ -217,6 +266,7 @@ def job_overrides(
     overrides first, then the sweep's common overrides (with ``replace`` swapped in), then the
     row's; a later one of the same key replaces an earlier one (a sweep file that pins
     ``data.root=null`` keeps it whatever ``extra`` says)."""
+    replace = [*SCALE_REPLACEMENTS.get(scale, ()), *replace]
     common = replace_overrides(spec.overrides, replace, append=False)
     return replace_overrides(replace_overrides([*SCALES[scale], *extra], common), row.overrides)
 
@@ -625,33 +675,43 @@ def describe_job(job: Job) -> str:
     return f"{job.sweep}: {job.row}{' ' + params if params else ''}{seed}"
 
 
-def launch_command(
-    job: Job,
-    directory: Path,
-    runtime: Sequence[str] = RUNTIME_OVERRIDES,
-    launcher: str | None = None,
+def job_command_overrides(
+    job: Job, directory: Path, runtime: Sequence[str] = RUNTIME_OVERRIDES
 ) -> list[str]:
-    """The ``src/train.py`` command line of ``job`` (resuming from ``last.ckpt`` if present).
-
-    With a Hydra ``launcher`` (e.g. ``submitit_slurm``) the job runs as a one-job multirun whose
-    output directory is still ``directory``, so the same reuse rules hold on a cluster.
-    """
-    command = [sys.executable, str(TRAIN_SCRIPT)]
-    if launcher:
-        command.append("-m")
-    command += [*job.overrides, *runtime]
+    """``job``'s overrides plus the result-neutral ones, resuming from ``last.ckpt`` if present."""
+    overrides = [*job.overrides, *runtime]
     last = directory / "checkpoints" / "last.ckpt"
     if last.is_file():
-        command.append(f"ckpt_path={last}")
-    if launcher:
-        command += [
-            f"hydra/launcher={launcher}",
-            f"hydra.sweep.dir={directory}",
-            "hydra.sweep.subdir=.",
-        ]
-    else:
-        command.append(f"hydra.run.dir={directory}")
-    return command
+        overrides.append(f"ckpt_path={last}")
+    return overrides
+
+
+def launch_command(
+    job: Job, directory: Path, runtime: Sequence[str] = RUNTIME_OVERRIDES
+) -> list[str]:
+    """The ``src/train.py`` command line of ``job``, writing into ``directory``."""
+    return [
+        sys.executable,
+        str(TRAIN_SCRIPT),
+        *job_command_overrides(job, directory, runtime),
+        f"hydra.run.dir={directory}",
+    ]
+
+
+def batch_command(jobs_file: Path, jobs_dir: Path, options: RunOptions) -> list[str]:
+    """One Hydra multirun of the jobs listed in ``jobs_file`` through ``options.launcher``: the
+    job-list sweeper (``hydra/sweeper=job_list``) gives each job its overrides and its own
+    ``<jobs_dir>/<key>/`` directory."""
+    return [
+        sys.executable,
+        str(TRAIN_SCRIPT),
+        "-m",
+        "hydra/sweeper=job_list",
+        f"hydra.sweeper.jobs_file={jobs_file}",
+        f"hydra/launcher={options.launcher}",
+        f"hydra.sweep.dir={jobs_dir}",
+        *options.launcher_options,
+    ]
 
 
 @dataclass(frozen=True)
@@ -660,34 +720,41 @@ class RunOptions:
 
     runtime: tuple[str, ...] = RUNTIME_OVERRIDES
     launcher: str | None = None
-    timeout: float | None = None
+    #: ``hydra.launcher.*`` settings of the one multirun (e.g. ``hydra.launcher.n_jobs=2``)
+    launcher_options: tuple[str, ...] = ()
+    timeout: float | None = None  # seconds per job; with a launcher, for the whole batch
     threads: int | None = None  # OMP/torch threads per job (None: torch's default)
 
 
-def run_job(job: Job, root: Path, options: RunOptions = RunOptions()) -> JobStatus:
-    """Run one job to completion in ``<root>/jobs/<key>/``; its output goes to ``runner.log``."""
+def _prepare_job_dir(job: Job, root: Path) -> Path:
+    """``<root>/jobs/<key>/``, created; a corrupt result of an earlier run is kept for
+    inspection as ``metrics.json.corrupt`` and never counted as done."""
     if job.error:
         raise ValueError(f"{describe_job(job)}: invalid config, not launched: {job.error}")
     directory = job_dir(root, job.key)
     directory.mkdir(parents=True, exist_ok=True)
     metrics = directory / "test" / "metrics.json"
     if metrics.is_file() and not _metrics_readable(metrics):
-        # A corrupt result of an earlier run: keep it for inspection, never count it as done.
         os.replace(metrics, metrics.with_name("metrics.json.corrupt"))
-    command = launch_command(job, directory, options.runtime, options.launcher)
-    record: dict[str, Any] = {
-        "key": job.key,
-        "sweep": job.sweep,
-        "row": job.row,
-        "params": dict(job.params),
-        "seed": job.seed,
-        "overrides": list(job.overrides),
-        "command": command,
-        "status": "running",
-        "runner_pid": os.getpid(),
-        "host": socket.gethostname(),
+    return directory
+
+
+def _start_record(job: Job, **extra: Any) -> dict[str, Any]:
+    """``job.json`` of a job being started: what it is, who runs it, since when."""
+    return {
+        "key": job.key, "sweep": job.sweep, "row": job.row, "params": dict(job.params),
+        "seed": job.seed, "overrides": list(job.overrides), **extra, "status": "running",
+        "runner_pid": os.getpid(), "host": socket.gethostname(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-    }
+    }  # fmt: skip
+
+
+def run_job(job: Job, root: Path, options: RunOptions = RunOptions()) -> JobStatus:
+    """Run one job to completion in ``<root>/jobs/<key>/``; its output goes to ``runner.log``."""
+    directory = _prepare_job_dir(job, root)
+    metrics = directory / "test" / "metrics.json"
+    command = launch_command(job, directory, options.runtime)
+    record = _start_record(job, command=command)
     _write_record(directory, record)
     start = time.perf_counter()
     env = {**os.environ, "WANDB_MODE": os.environ.get("WANDB_MODE", "offline")}
@@ -727,10 +794,13 @@ def run_jobs(
     options: RunOptions = RunOptions(),
     echo: Callable[[str], None] = print,
 ) -> dict[str, JobStatus]:
-    """Run ``plan.todo`` one after the other, printing progress and a running ETA.
+    """Run ``plan.todo`` one after the other, printing progress and a running ETA; with a
+    launcher (``options.launcher``), hand them all to it at once (:func:`launch_batch`).
 
     A failing job is recorded and the sweep goes on: the tables mark it as failed.
     """
+    if options.launcher:
+        return launch_batch(plan, root, options, echo)
     results: dict[str, JobStatus] = {}
     total = len(plan.todo)
     per_job = plan.seconds_per_job
@@ -750,4 +820,79 @@ def run_jobs(
             f"      {status.state}{detail} in {format_duration(status.seconds or 0)}; "
             f"elapsed {format_duration(elapsed)}, about {format_duration(remaining)} left"
         )
+    return results
+
+
+def _job_seconds(directory: Path) -> float | None:
+    """A batch job's wall time, from its own files: the resolved config (written at its start)
+    to its test metrics (its end)."""
+    try:
+        start = (directory / "config_resolved.yaml").stat().st_mtime
+        end = (directory / "test" / "metrics.json").stat().st_mtime
+    except OSError:
+        return None
+    return round(end - start, 1) if end >= start else None
+
+
+def launch_batch(
+    plan: Plan,
+    root: Path,
+    options: RunOptions,
+    echo: Callable[[str], None] = print,
+) -> dict[str, JobStatus]:
+    """Hand every job of ``plan.todo`` to ``options.launcher`` in one Hydra multirun.
+
+    The job list goes to ``<root>/launches/<time>.json`` and the multirun's output to the
+    ``.log`` beside it; each job writes to ``<root>/jobs/<key>/`` as in a local run, so finished
+    jobs are found by the same rule (``test/metrics.json``) and a rerun resumes the others.
+    """
+    if not options.launcher:
+        raise ValueError("launch_batch needs options.launcher (e.g. joblib, submitit_slurm)")
+    launches = Path(root) / "launches"
+    launches.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    jobs_file, log_path = launches / f"{stamp}.json", launches / f"{stamp}.log"
+    entries: list[dict[str, Any]] = []
+    records: dict[str, dict[str, Any]] = {}
+    for job in plan.todo:
+        directory = _prepare_job_dir(job, root)
+        overrides = job_command_overrides(job, directory, options.runtime)
+        entries.append({"overrides": overrides, "subdir": job.key})
+        records[job.key] = _start_record(job, launcher=options.launcher, batch=str(jobs_file))
+        _write_record(directory, records[job.key])
+    atomic_write_text(jobs_file, json.dumps(entries, indent=1) + "\n")
+    command = batch_command(jobs_file, Path(root) / "jobs", options)
+    echo(f"handing {len(entries)} jobs to the {options.launcher} launcher in one multirun "
+         f"(log: {log_path})")  # fmt: skip
+    env = {**os.environ, "WANDB_MODE": os.environ.get("WANDB_MODE", "offline")}
+    if options.threads:
+        env["OMP_NUM_THREADS"] = str(options.threads)
+    with open(log_path, "w", encoding="utf-8") as log:
+        log.write(f"$ {' '.join(command)}\n")
+        log.flush()
+        try:
+            proc = subprocess.run(command, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+                                  env=env, timeout=options.timeout)  # fmt: skip
+            returncode = proc.returncode
+        except subprocess.TimeoutExpired:
+            log.write(f"\nkilled by the sweep runner after {options.timeout} s\n")
+            returncode = -9
+    results: dict[str, JobStatus] = {}
+    for job in plan.todo:
+        directory = job_dir(root, job.key)
+        finished = _metrics_readable(directory / "test" / "metrics.json")
+        record = records[job.key]
+        record.update(
+            status="done" if finished else "failed",
+            returncode=0 if finished else (returncode or 1),
+            seconds=_job_seconds(directory),
+            finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            log=str(log_path),
+        )
+        _write_record(directory, record)
+        results[job.key] = job_status(directory)
+        state = results[job.key].state
+        error = directory / "launch_error.txt"
+        where = error if error.is_file() else log_path
+        echo(f"  {describe_job(job)}: {state}" + ("" if finished else f" (see {where})"))
     return results

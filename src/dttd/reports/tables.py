@@ -31,14 +31,26 @@ from dttd.reports.published import (
     PUBLISHED_YCB_VIDEO,
     published_row,
 )
-from dttd.reports.sweep import Job, JobStatus, SweepSpec, job_dir, job_status
+from dttd.reports.stats import (
+    FIGURE_COLUMNS,
+    Interval,
+    align_runs,
+    bootstrap_difference,
+    bootstrap_difference_of_differences,
+    bootstrap_figure,
+    read_per_instance,
+    verdict,
+)
+from dttd.reports.sweep import ClaimSpec, Job, JobStatus, SweepSpec, job_dir, job_status
 from dttd.utils.io import atomic_write_text
 
 __all__ = [
+    "ClaimResult",
     "JobResult",
     "PerObjectTable",
     "Table",
     "TableRow",
+    "build_claims",
     "build_per_object_table",
     "build_table",
     "collect",
@@ -67,10 +79,19 @@ class JobResult:
     metrics: dict | None = None
     config: dict | None = None
     per_object: list | None = None
+    _instances: dict | None = field(default=None, repr=False)
 
     @property
     def done(self) -> bool:
         return self.status.state == "done" and self.metrics is not None
+
+    @property
+    def instances(self) -> dict | None:
+        """The job's ``test/per_instance.csv`` columns (None when it has none), read once."""
+        if self._instances is None and self.done:
+            path = self.directory / "test" / "per_instance.csv"
+            self._instances = read_per_instance(path) if path.is_file() else {}
+        return self._instances or None
 
 
 def _read_json(path: Path) -> Any:
@@ -133,6 +154,7 @@ class TableRow:
     results: list[JobResult] = field(default_factory=list)
     #: the centroid + identity-rotation baseline scored by these jobs on their test splits
     is_baseline: bool = False
+    _intervals: dict = field(default_factory=dict, repr=False)  # key -> Interval | None
 
     @property
     def finished(self) -> list[JobResult]:
@@ -144,6 +166,32 @@ class TableRow:
 
     def stat(self, key: str, block: str = "all") -> tuple[float | None, float | None]:
         return mean_std([(self._figures(r).get(block) or {}).get(key) for r in self.finished])
+
+    def aligned_instances(self) -> list[dict] | None:
+        """Per-instance columns of every finished seed, aligned on (frame, obj_id); None for a
+        baseline row (its jobs' files hold the model's predictions), a seed without the file,
+        or seeds scored on different test instances."""
+        if self.is_baseline or not self.finished:
+            return None
+        runs = [r.instances for r in self.finished]
+        present = [run for run in runs if run is not None]
+        if len(present) != len(runs):
+            return None
+        try:
+            return align_runs(present, self.label)
+        except ValueError:
+            return None
+
+    def interval(self, key: str) -> Interval | None:
+        """Mean over seeds with its 95 % bootstrap interval (:mod:`dttd.reports.stats`), or
+        None where no per-instance figures exist for ``key``."""
+        if key not in FIGURE_COLUMNS:
+            return None
+        if key not in self._intervals:  # the same figure in the Markdown, LaTeX and CSV files
+            runs = self.aligned_instances()
+            ok = runs is not None and FIGURE_COLUMNS[key] in runs[0]
+            self._intervals[key] = bootstrap_figure(runs, key) if ok else None  # type: ignore[arg-type]
+        return self._intervals[key]
 
     @property
     def state(self) -> str:
@@ -283,7 +331,9 @@ def provenance(results: Sequence[JobResult], root: str | os.PathLike = "") -> li
     lines = [
         "Measured: preset "
         + "; ".join(f"{p} ({d})" if d else p for p, d in presets.items())
-        + f"; seeds {', '.join(sorted(seeds)) or '-'}; mean ± sample std over seeds.",
+        + f"; seeds {', '.join(sorted(seeds)) or '-'}; mean over seeds [95 % interval: "
+        "bootstrap over seeds and test instances, 2000 draws], or ± sample std over seeds for "
+        "figures without per-instance values.",
         "Data: " + "; ".join(data) + ".",
         "Points per instance / crop size: "
         + ", ".join(f"{n} / {c}" for n, c in sorted(points, key=str))
@@ -304,10 +354,21 @@ def _fmt(mean: float | None, std: float | None, digits: int = 2, pm: str = " ± 
     return text + (f"{pm}{std:.{digits}f}" if std is not None else "")
 
 
+def _fmt_interval(interval: Interval, digits: int = 2, mean: float | None = None) -> str:
+    centre = interval.mean if mean is None else mean
+    return f"{centre:.{digits}f} [{interval.lo:.{digits}f}, {interval.hi:.{digits}f}]"
+
+
 def _measured_cell(row: TableRow, key: str, digits: int = 2, pm: str = " ± ") -> str:
+    """``mean [95 % interval]`` where the jobs wrote per-instance figures, else ``mean ± std``
+    over seeds (e.g. AR MSSD, depth-ADD, the baseline rows)."""
     if not row.finished:
         return row.state  # failed / incomplete / missing: a marked gap, never an empty cell
-    return _fmt(*row.stat(key), digits=digits, pm=pm) or "n/a"
+    mean, std = row.stat(key)
+    interval = row.interval(key)
+    if interval is not None:  # the run's own figure (metrics.json) with the interval around it
+        return _fmt_interval(interval, digits, mean)
+    return _fmt(mean, std, digits=digits, pm=pm) or "n/a"
 
 
 def _published_cell(row: TableRow, key: str) -> str:
@@ -426,17 +487,22 @@ def to_latex(table: Table) -> str:
     return latex_table(headers, body, caption, table.name)
 
 
+def csv_fields(param_keys: Sequence[str], has_published: bool) -> list[str]:
+    """The columns of a table's CSV (:func:`to_csv`), in order."""
+    fields = ["table", "variant", *param_keys, "seeds_finished", "seeds_expected", "state"]
+    for key, _ in METRICS:
+        fields += [f"{key}_mean", f"{key}_std", f"{key}_ci_lo", f"{key}_ci_hi"]
+        if has_published:
+            fields.append(f"{key}_published")
+    for key, _, _ in EXTRA_METRICS:
+        fields += [f"{key}_mean", f"{key}_std", f"{key}_ci_lo", f"{key}_ci_hi"]
+    return [*fields, "depth_add_mean", "depth_add_std", "status", "provenance"]
+
+
 def to_csv(table: Table) -> str:
     """Long-form CSV: one line per row, mean and std per metric, published figures, status."""
     out = io.StringIO()
-    fields = ["table", "variant", *table.param_keys, "seeds_finished", "seeds_expected", "state"]
-    for key, _ in METRICS:
-        fields += [f"{key}_mean", f"{key}_std"]
-        if table.has_published:
-            fields.append(f"{key}_published")
-    for key, _, _ in EXTRA_METRICS:
-        fields += [f"{key}_mean", f"{key}_std"]
-    fields += ["depth_add_mean", "depth_add_std", "status", "provenance"]
+    fields = csv_fields(table.param_keys, table.has_published)
     writer = csv.DictWriter(out, fieldnames=fields, lineterminator="\n")
     writer.writeheader()
     for row in table.rows:
@@ -455,10 +521,204 @@ def to_csv(table: Table) -> str:
             mean, std = row.stat(key)
             line[f"{key}_mean"] = "" if mean is None else f"{mean:.6g}"
             line[f"{key}_std"] = "" if std is None else f"{std:.6g}"
+            if key != "depth_add":
+                interval = row.interval(key) if row.finished else None
+                line[f"{key}_ci_lo"] = "" if interval is None else f"{interval.lo:.6g}"
+                line[f"{key}_ci_hi"] = "" if interval is None else f"{interval.hi:.6g}"
             if table.has_published and key in dict(METRICS):
                 published = (row.published or {}).get(key)
                 line[f"{key}_published"] = "" if published is None else published
         writer.writerow(line)
+    return out.getvalue()
+
+
+# --------------------------------------------------------------------------------------------
+# The paper's claims: paired differences on the same seeds and test instances
+# --------------------------------------------------------------------------------------------
+#: The figures every claim is read on (the paper's two AUCs).
+CLAIM_KEYS: tuple[str, ...] = ("add_auc", "adds_auc")
+
+
+@dataclass
+class ClaimResult:
+    """One claim at one swept value (or its growth across values) on one figure."""
+
+    claim: ClaimSpec
+    where: str  # "strength=1.0", "" (no swept value), "strength 2.0 vs 0.03" (growth)
+    key: str
+    published: float | None  # the paper's better - than, where it publishes both rows
+    measured: Interval | None
+    reading: str  # the verdict, or why nothing was measured
+
+
+def _paired(a: TableRow | None, b: TableRow | None) -> tuple[list, list] | str:
+    """Aligned per-instance runs of the seeds both rows finished, or why there are none."""
+    if a is None or b is None:
+        return "row not in this sweep's results"
+    seeds_a = {r.job.seed: r for r in a.finished}
+    seeds_b = {r.job.seed: r for r in b.finished}
+    seeds = [s for s in seeds_a if s in seeds_b]
+    if not seeds:
+        return "no seed finished for both rows"
+    runs = [seeds_a[s].instances for s in seeds] + [seeds_b[s].instances for s in seeds]
+    present = [run for run in runs if run is not None]
+    if len(present) != len(runs):
+        return "a job wrote no per-instance figures"
+    try:
+        aligned = align_runs(present, f"{a.label} vs {b.label}")
+    except ValueError as err:
+        return str(err)
+    return aligned[: len(seeds)], aligned[len(seeds) :]
+
+
+def _published_difference(a: TableRow | None, b: TableRow | None, key: str) -> float | None:
+    if a is None or b is None or not a.published or not b.published:
+        return None
+    if key not in a.published or key not in b.published:
+        return None
+    return float(a.published[key]) - float(b.published[key])
+
+
+def _where(params: Sequence[tuple[str, str]]) -> str:
+    return " ".join(f"{_short(k)}={v}" for k, v in params)
+
+
+def _numeric(value: str | None) -> float:
+    if value is None:
+        return math.nan
+    try:
+        return float(value)
+    except ValueError:
+        return math.nan
+
+
+def build_claims(spec: SweepSpec, table: Table) -> list[ClaimResult]:
+    """Every claim of ``spec`` at every swept value of ``table``, and its growth if asked."""
+    rows = {(row.label, row.params): row for row in table.method_rows}
+    groups = list(dict.fromkeys(row.params for row in table.method_rows))
+    out: list[ClaimResult] = []
+    for claim in spec.claims:
+        for params in groups:
+            a, b = rows.get((claim.better, params)), rows.get((claim.than, params))
+            pair = _paired(a, b)
+            for key in CLAIM_KEYS:
+                higher = metric(key).higher_is_better is not False
+                published = _published_difference(a, b, key)
+                if isinstance(pair, str):
+                    out.append(ClaimResult(claim, _where(params), key, published, None, pair))
+                    continue
+                interval = bootstrap_difference(*pair, key)
+                out.append(
+                    ClaimResult(
+                        claim, _where(params), key, published, interval, verdict(interval, higher)
+                    )
+                )
+        if claim.grows_with:
+            out += _growth(claim, rows, groups)
+    return out
+
+
+def _growth(
+    claim: ClaimSpec, rows: Mapping[tuple, TableRow], groups: Sequence[tuple]
+) -> list[ClaimResult]:
+    """``(better - than)`` at the largest value of ``claim.grows_with`` minus at the smallest."""
+    key_name = claim.grows_with
+    valued = [(g, dict(g).get(key_name)) for g in groups if dict(g).get(key_name) is not None]
+    valued = [(g, v) for g, v in valued if math.isfinite(_numeric(v))]
+    if len(valued) < 2:
+        return []
+    (low, low_value), (high, high_value) = (
+        min(valued, key=lambda gv: _numeric(gv[1])),
+        max(valued, key=lambda gv: _numeric(gv[1])),
+    )
+    where = f"{_short(key_name or '')} {high_value} vs {low_value}"
+    pair_high = _paired(rows.get((claim.better, high)), rows.get((claim.than, high)))
+    pair_low = _paired(rows.get((claim.better, low)), rows.get((claim.than, low)))
+    out = []
+    for key in CLAIM_KEYS:
+        higher = metric(key).higher_is_better is not False
+        if isinstance(pair_high, str) or isinstance(pair_low, str):
+            reason = pair_high if isinstance(pair_high, str) else pair_low
+            out.append(ClaimResult(claim, where, key, None, None, str(reason)))
+            continue
+        if len(pair_high[0]) != len(pair_low[0]):
+            reason = "different seeds finished at the two values"
+            out.append(ClaimResult(claim, where, key, None, None, reason))
+            continue
+        interval = bootstrap_difference_of_differences(pair_high, pair_low, key)
+        out.append(ClaimResult(claim, where, key, None, interval, verdict(interval, higher)))
+    return out
+
+
+def _claim_cells(results: Sequence[ClaimResult]) -> tuple[list[str], list[list[str]]]:
+    headers = [
+        "claim", "at", "figure", "paper: difference (published)",
+        "measured: difference [95 % interval]", "seeds paired", "reading",
+    ]  # fmt: skip
+    body = []
+    for r in results:
+        growth = " (growth)" if " vs " in r.where else ""
+        published = "not published" if r.published is None else f"{r.published:+.2f}"
+        if r.measured is None:
+            measured, seeds = "not measured", ""
+        else:
+            m = r.measured
+            measured, seeds = f"{m.mean:+.2f} [{m.lo:+.2f}, {m.hi:+.2f}]", str(m.seeds)
+        body.append(
+            [
+                r.claim.claim + growth, r.where or "-", metric(r.key).label, published,
+                measured, seeds, r.reading,
+            ]
+        )  # fmt: skip
+    return headers, body
+
+
+CLAIMS_NOTE = (
+    "Each claim reads better - than on the same seeds and the same test instances (a paired "
+    "difference; growth: the difference at the largest swept value minus at the smallest). "
+    "Interval: 95 %, bootstrap over seeds and test instances (2000 draws, seeds and instances "
+    "resampled together for both rows). Reading: reproduced (the interval lies above 0), not "
+    "reproduced (reversed: below 0), within noise (undecided: it includes 0). The paper's "
+    "difference comes from its DTTD-Mobile tables; it publishes none for growth."
+)
+
+
+def claims_markdown(title: str, results: Sequence[ClaimResult]) -> str:
+    headers, body = _claim_cells(results)
+    return markdown_section(title, headers, body, [CLAIMS_NOTE])
+
+
+#: The columns of a claims CSV (:func:`claims_csv`).
+CLAIM_CSV_FIELDS: tuple[str, ...] = (
+    "table", "claim", "better", "than", "at", "growth", "figure", "published_difference",
+    "difference", "ci_lo", "ci_hi", "seeds", "instances", "reading",
+)  # fmt: skip
+
+
+def claims_csv(results: Sequence[ClaimResult], table_name: str = "") -> str:
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=CLAIM_CSV_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    for r in results:
+        m = r.measured
+        writer.writerow(
+            {
+                "table": table_name,
+                "claim": r.claim.claim,
+                "better": r.claim.better,
+                "than": r.claim.than,
+                "at": r.where,
+                "growth": " vs " in r.where,
+                "figure": r.key,
+                "published_difference": "" if r.published is None else f"{r.published:.4g}",
+                "difference": "" if m is None else f"{m.mean:.6g}",
+                "ci_lo": "" if m is None else f"{m.lo:.6g}",
+                "ci_hi": "" if m is None else f"{m.hi:.6g}",
+                "seeds": "" if m is None else m.seeds,
+                "instances": "" if m is None else m.instances,
+                "reading": r.reading,
+            }
+        )
     return out.getvalue()
 
 
@@ -639,9 +899,13 @@ def _write(path: Path, text: str) -> Path:
 
 
 def write_table_files(
-    table: Table, out_dir: str | os.PathLike, per_object: bool = True
+    table: Table,
+    out_dir: str | os.PathLike,
+    per_object: bool = True,
+    claims: Sequence[ClaimResult] = (),
 ) -> list[Path]:
-    """``<out>/<name>.{md,tex,csv}`` (and ``<name>_per_object.*``; for a table whose jobs all ran
+    """``<out>/<name>.{md,tex,csv}`` (``<name>_claims.{md,csv}`` for a sweep with claims,
+    ``<name>_per_object.*``; for a table whose jobs all ran
     on YCB-Video also ``<name>_ycb_video.{md,csv}``, ADD-S AUC and ADD-S < 2 cm per object with the
     published figures); returns the paths."""
     out = Path(out_dir)
@@ -650,6 +914,11 @@ def write_table_files(
         _write(out / f"{table.name}.tex", to_latex(table)),
         _write(out / f"{table.name}.csv", to_csv(table)),
     ]
+    if claims:
+        paths += [
+            _write(out / f"{table.name}_claims.md", claims_markdown(table.title, claims)),
+            _write(out / f"{table.name}_claims.csv", claims_csv(claims, table.name)),
+        ]
     if per_object:
         t = build_per_object_table(table)
         paths += [
