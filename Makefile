@@ -54,12 +54,13 @@ format: $(STAMP) ## Apply ruff fixes and formatting
 
 SCALE ?= cpu
 .PHONY: ablation
-ablation: $(STAMP) ## Run every sweep in sweeps/ (SCALE=cpu: 42 jobs; `python -m dttd.reports estimate` says how long; SCALE=paper: GPU, add ARGS="-o data.root=... --launcher submitit_slurm"), reusing finished jobs, then write reports/$(SCALE)/
+ablation: $(STAMP) ## Run every sweep in sweeps/ (SCALE=cpu: 63 jobs, 3 seeds; SCALE=smoke: one seed, a quick look; `python -m dttd.reports estimate` says how long; SCALE=paper: GPU, add ARGS="-o data.root=... --launcher slurm_gpu"), reusing finished jobs, then write reports/$(SCALE)/
 	$(PY) -m dttd.reports run --scale $(SCALE) $(ARGS)
 
 .PHONY: ablation-tables
-ablation-tables: $(STAMP) ## Rebuild reports/$(SCALE)/ (tables + figures) from existing sweep outputs without running anything
+ablation-tables: $(STAMP) ## Rebuild reports/$(SCALE)/ (tables, claims, figures) and the snapshot docs/results/$(SCALE)/ from existing sweep outputs without running anything
 	$(PY) -m dttd.reports tables --scale $(SCALE) $(ARGS)
+	$(PY) -m dttd.reports snapshot --scale $(SCALE) $(ARGS)
 
 .PHONY: bench
 bench: $(STAMP) ## Run every benchmark in benchmarks/ and print one table

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import shlex
+import socket
 
 import pytest
 
@@ -129,8 +131,6 @@ def test_plan_skips_finished_jobs_and_counts_shared_ones(tmp_path):
 
 
 def test_a_job_another_live_runner_holds_is_not_planned(tmp_path):
-    import os
-    import socket
 
     job = Job("a", "r", (), "0", ("x=1",), "k1")
     (tmp_path / "jobs" / "k1").mkdir(parents=True)
@@ -202,3 +202,19 @@ def test_a_job_failing_in_a_launcher_batch_is_recorded_and_the_others_still_run(
     assert record["status"] == "failed" and record["launcher"] == "basic"
     error = tmp_path / "jobs" / "bad" / "launch_error.txt"
     assert "DTTDDataModule" in error.read_text() and any(str(error) in line for line in lines)
+
+
+def test_a_runner_skips_a_job_another_runner_took_after_the_plan_was_made(tmp_path):
+    from dttd.reports.sweep import run_jobs
+
+    job = Job("a", "r", (), "0", ("experiment=tiny", "seed=0"), "k1")
+    plan = plan_run([job], {}, tmp_path, "tiny", tmp_path)
+    assert plan.todo == [job]
+    # A second runner (alive, this host) starts the job before this one reaches it.
+    record = {"status": "running", "runner_pid": os.getppid(), "host": socket.gethostname()}
+    (tmp_path / "jobs" / "k1").mkdir(parents=True)
+    (tmp_path / "jobs" / "k1" / "job.json").write_text(json.dumps(record))
+    lines: list[str] = []
+    assert run_jobs(plan, tmp_path, RunOptions(timeout=5), lines.append) == {}
+    assert lines == ["[1/1] a: r seed=0: taken by another runner, skipped"]
+    assert json.loads((tmp_path / "jobs" / "k1" / "job.json").read_text()) == record

@@ -95,6 +95,8 @@ def test_the_runner_hands_every_pending_job_to_the_joblib_launcher_in_one_multir
     proc = run_reports("run", *common, "--reports", str(tmp_path / "r1"), "--threads", "1",
                        "--launcher", "joblib", "--launcher-option", "hydra.launcher.n_jobs=2")  # fmt: skip
     assert "handing 2 jobs to the joblib launcher in one multirun" in proc.stdout
+    # Their shared dataset is generated once, before the two jobs start side by side.
+    assert proc.stdout.count(f"generating {data}") == 1
     (launch,) = root.glob("launches/*.json")
     assert len(json.loads(launch.read_text())) == 2
     log = launch.with_suffix(".log").read_text()

@@ -138,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             launcher_options=tuple(args.launcher_options),
             timeout=args.timeout,
             threads=args.threads,
+            data_dir=data_dir,
         )
         run_jobs(plan, root, options, echo=lambda line: print(line, flush=True))
     if args.command == "snapshot":

@@ -85,8 +85,9 @@ _IGNORED_KEYS = ("hydra", "paths", "logger", "extras", "task_name", "tags", "gff
 _IGNORED_CALLBACKS = ("progress_bar", "model_summary", "text_progress")
 
 #: Seconds per job for the up-front estimate, until this sweep root has timings of its own.
-#: cpu: the median ablation_cpu job of a full `make ablation` on the 2-core development machine
-#: (34 jobs, 74-128 s each, median 104 s; 2026-12-13); tiny: a tiny job there.
+#: cpu: the M8P4 + GFF and DenseFusion jobs of the comparison sweeps run one at a time on the
+#: 2-core development machine (2026-12-21; 147-418 s, the machine's speed drifting); smoke: a
+#: guess from the cpu jobs' per-step time (one epoch of 200 frames); tiny: a tiny job there;
 #: paper: a guess for one GPU (100 epochs of DTTD-Mobile), refined by the first finished job.
 MEASURED_JOB_SECONDS: dict[str, float] = {
     "cpu": 170.0,
@@ -724,6 +725,9 @@ class RunOptions:
     launcher_options: tuple[str, ...] = ()
     timeout: float | None = None  # seconds per job; with a launcher, for the whole batch
     threads: int | None = None  # OMP/torch threads per job (None: torch's default)
+    #: where the jobs' synthetic datasets live (``paths.data_dir``); a batch generates the
+    #: missing ones here before it starts (None: the repository's ``data/``)
+    data_dir: Path | None = None
 
 
 def _prepare_job_dir(job: Job, root: Path) -> Path:
@@ -807,6 +811,12 @@ def run_jobs(
     durations: list[float] = []
     started = time.perf_counter()
     for i, job in enumerate(plan.todo, start=1):
+        directory = job_dir(root, job.key)
+        # Another runner on this host (a second `make ablation`) may have taken or finished the
+        # job since this plan was made: the runners share the work instead of repeating it.
+        if running_elsewhere(directory) or job_status(directory).state == "done":
+            echo(f"[{i}/{total}] {describe_job(job)}: taken by another runner, skipped")
+            continue
         echo(f"[{i}/{total}] {describe_job(job)}  -> jobs/{job.key}")
         status = run_job(job, root, options)
         results[job.key] = status
@@ -821,6 +831,35 @@ def run_jobs(
             f"elapsed {format_duration(elapsed)}, about {format_duration(remaining)} left"
         )
     return results
+
+
+def generate_missing_datasets(
+    jobs: Sequence[Job], data_dir: Path, echo: Callable[[str], None] = print
+) -> list[Path]:
+    """Generate every synthetic dataset ``jobs`` need that is not complete yet, one after the
+    other, before a batch starts: jobs that run at once (joblib, SLURM) would otherwise each
+    generate the same dataset into the same directory at the same time."""
+    from omegaconf import OmegaConf
+
+    from dttd.data.synthetic import SyntheticConfig, generate_dataset
+
+    made, seen = [], set()
+    for job, cfg in zip(jobs, compose_job_configs([j.overrides for j in jobs])):
+        name = _synthetic_dataset_name(cfg)
+        if name is None or name in seen:
+            continue
+        seen.add(name)
+        root = Path(data_dir) / name
+        if _dataset_complete(root):
+            continue
+        echo(f"generating {root} for the batch (first used by {describe_job(job)})")
+        synthetic = cast(dict[str, Any], OmegaConf.to_container(cfg.data.synthetic, resolve=True))
+        workers = int(cfg.data.get("generator_workers") or 1)
+        generate_dataset(
+            root, SyntheticConfig.from_dict(synthetic), workers=workers, progress=False
+        )
+        made.append(root)
+    return made
 
 
 def _job_seconds(directory: Path) -> float | None:
@@ -861,6 +900,7 @@ def launch_batch(
         records[job.key] = _start_record(job, launcher=options.launcher, batch=str(jobs_file))
         _write_record(directory, records[job.key])
     atomic_write_text(jobs_file, json.dumps(entries, indent=1) + "\n")
+    generate_missing_datasets(plan.todo, options.data_dir or REPO / "data", echo)
     command = batch_command(jobs_file, Path(root) / "jobs", options)
     echo(f"handing {len(entries)} jobs to the {options.launcher} launcher in one multirun "
          f"(log: {log_path})")  # fmt: skip
