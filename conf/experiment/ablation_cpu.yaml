@@ -20,8 +20,9 @@ preset: ablation_cpu
 preset_description: CPU widths and rotation recipe, DTTD-like tabletop scenes (800 training frames), 3 epochs (sweeps)
 
 data:
-  # A last partial batch (here 5 instances) crashed oneDNN's convolution backward on the
-  # development machine (torch 2.13 CPU, heap corruption): every training batch is full.
+  # Every training batch full: on the development machine (torch 2.13 CPU) runs of this preset
+  # whose epochs ended in a partial batch (5 instances) crashed in oneDNN's convolution backward
+  # (heap corruption, seen under gdb); with full batches only they did not.
   drop_last: true
   synthetic:
     num_train_frames: 800

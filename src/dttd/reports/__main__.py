@@ -10,7 +10,7 @@ SWEEP is a name in ``sweeps/`` (default: every file there) or a path. Sweep outp
 ``outputs/sweeps/<scale>/jobs/<key>/`` (``--root``), reports to ``reports/<scale>/``
 (``--reports``). ``-o KEY=VALUE`` adds a job override (part of the job's identity, e.g.
 ``-o data.root=/data/DTTD_Mobile``); ``--set seed=0`` replaces a sweep's own override of that key
-(here: one seed instead of two); ``--runtime`` adds an override that does not change results.
+(here: one seed instead of three); ``--runtime`` adds an override that does not change results.
 """
 
 from __future__ import annotations

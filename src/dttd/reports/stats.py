@@ -10,9 +10,10 @@ instance stays hard in every seed of the draw), and recomputes the mean over the
 table prints the same interval).
 
 A paired difference (variant A minus variant B) uses jobs of both variants with the same seed
-and the same test instances: every draw takes the same seeds and instances for A and B, so the
-interval of the difference excludes what the two share (the data, the seed's initialisation
-luck is *not* shared: different networks). A difference of differences across two swept values
+and the same test instances: every draw takes the same seeds and instances for A and B, so how
+hard the drawn instances are cancels out of the difference (the two networks are different, so
+what a seed does to each is not shared and stays in the interval). A difference of differences
+across two swept values
 (e.g. "the advantage grows with the noise") resamples each value's instances independently and
 the seeds jointly.
 
