@@ -154,7 +154,8 @@ class TableRow:
     results: list[JobResult] = field(default_factory=list)
     #: the centroid + identity-rotation baseline scored by these jobs on their test splits
     is_baseline: bool = False
-    _intervals: dict = field(default_factory=dict, repr=False)  # key -> Interval | None
+    #: figure key -> Interval | None, and "__aligned__" -> the aligned per-instance runs
+    _intervals: dict = field(default_factory=dict, repr=False)
 
     @property
     def finished(self) -> list[JobResult]:
@@ -171,6 +172,11 @@ class TableRow:
         """Per-instance columns of every finished seed, aligned on (frame, obj_id); None for a
         baseline row (its jobs' files hold the model's predictions), a seed without the file,
         or seeds scored on different test instances."""
+        if "__aligned__" not in self._intervals:  # read and aligned once per row
+            self._intervals["__aligned__"] = self._align()
+        return self._intervals["__aligned__"]
+
+    def _align(self) -> list[dict] | None:
         if self.is_baseline or not self.finished:
             return None
         runs = [r.instances for r in self.finished]
