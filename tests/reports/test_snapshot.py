@@ -59,7 +59,7 @@ def test_committed_tables_have_the_current_layout(name):
     path = SNAPSHOT / f"{name}.csv"
     if not path.is_file():
         pytest.skip(f"{name} is not in the committed snapshot")
-    spec = load_sweep(name)
+    spec = load_sweep(name).at("cpu")  # the snapshot's scale: its rows and claims
     rows = read_snapshot_csv(path)
     assert rows, path
     columns = list(rows[0])

@@ -6,6 +6,7 @@ import json
 import os
 import shlex
 import socket
+import sys
 
 import pytest
 
@@ -62,8 +63,19 @@ def test_sweeps_cover_the_spec():
     assert all("data=synthetic_tabletop_dttd" in j.overrides for j in robustness)
     assert {j.row for j in robustness} == {"M8P4 + GFF", "M8P4"}
     comparison = expand(load_sweep("comparison"), "cpu")
-    assert {j.row for j in comparison} == {"DTTDNet (M8P4 + GFF)", "DenseFusion"}
+    models = {"DTTDNet (M8P4 + GFF)", "DenseFusion", "DenseFusion (equal time)"}
+    assert {j.row for j in comparison} == models
+    # The equal-time row trains longer than the same-steps row, only where the ratio was measured
+    epochs = {j.row: [o for o in j.overrides if o.startswith("trainer.max_epochs=")][-1:]
+              for j in comparison}  # fmt: skip
+    assert epochs["DenseFusion"] == [] and epochs["DenseFusion (equal time)"] == [
+        "trainer.max_epochs=6"
+    ]
+    assert {j.row for j in expand(load_sweep("comparison"), "paper")} == models - {
+        "DenseFusion (equal time)"
+    }
     noisy = expand(load_sweep("comparison_noise"), "cpu")
+    assert {j.row for j in noisy} == models
     assert {dict(j.params)["data.synthetic.lidar.strength"] for j in noisy} == {
         dict(j.params)["data.synthetic.lidar.strength"] for j in robustness
     }
@@ -218,3 +230,78 @@ def test_a_runner_skips_a_job_another_runner_took_after_the_plan_was_made(tmp_pa
     assert run_jobs(plan, tmp_path, RunOptions(timeout=5), lines.append) == {}
     assert lines == ["[1/1] a: r seed=0: taken by another runner, skipped"]
     assert json.loads((tmp_path / "jobs" / "k1" / "job.json").read_text()) == record
+
+
+_FAKE_TRAIN = """
+import json, os, sys, time
+from pathlib import Path
+d = Path(sys.argv[1])
+(d / "test").mkdir(parents=True, exist_ok=True)
+start = time.time()
+time.sleep(float(sys.argv[2]))
+(d / "span.json").write_text(json.dumps([start, time.time(), os.environ.get("OMP_NUM_THREADS")]))
+(d / "test" / "metrics.json").write_text(json.dumps({"all": {}}))
+"""
+
+
+def test_local_workers_run_jobs_at_once_with_a_share_of_the_cores_each(tmp_path, monkeypatch):
+    """Three jobs, two workers: two run side by side (their spans overlap), the third after one
+    of them; each gets cores // workers threads; every job is recorded as done."""
+    from dttd.reports import sweep
+
+    script = tmp_path / "fake_train.py"
+    script.write_text(_FAKE_TRAIN)
+    monkeypatch.setattr(sweep, "launch_command",
+                        lambda job, d, runtime: [sys.executable, str(script), str(d), "1.5"])  # fmt: skip
+    monkeypatch.setattr(sweep, "usable_cores", lambda: 4)
+    monkeypatch.setattr(sweep, "generate_missing_datasets", lambda jobs, data_dir, echo: [])
+    jobs = [Job("a", f"r{i}", (), "0", (f"x={i}",), f"k{i}") for i in range(3)]
+    plan = plan_run(jobs, {}, tmp_path, "cpu", tmp_path, workers=2)
+    assert plan.estimate_seconds == pytest.approx(2 * plan.seconds_per_job)  # 2 rounds of jobs
+    lines: list[str] = []
+    results = sweep.run_jobs(plan, tmp_path, RunOptions(workers=2, timeout=60), lines.append)
+    assert sorted(results) == ["k0", "k1", "k2"]
+    assert all(status.state == "done" for status in results.values())
+    spans = {k: json.loads((tmp_path / "jobs" / k / "span.json").read_text()) for k in results}
+    assert {threads for _, _, threads in spans.values()} == {"2"}
+    (s0, e0, _), (s1, e1, _), (s2, _, _) = (spans[k] for k in ("k0", "k1", "k2"))
+    assert max(s0, s1) < min(e0, e1)  # the first two overlap
+    assert s2 >= min(e0, e1) - 0.05  # the third waits for a free worker
+    assert lines[0] == "running 3 jobs, 2 at a time, 2 thread(s) each"
+    assert sum(line.startswith("[") for line in lines) == 3
+
+
+def test_a_row_defined_at_some_scales_only_drops_out_with_its_claims_elsewhere(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text(
+        "name: s\nrows:\n  - {label: a}\n  - {label: b, at_scale: {cpu: [x=2]}}\n"
+        "claims:\n  - {claim: b beats a, better: b, than: a}\n"
+    )
+    spec = load_sweep(path)
+    assert [r.overrides for r in spec.at("cpu").rows] == [(), ("x=2",)]
+    assert len(spec.at("cpu").claims) == 1
+    assert [r.label for r in spec.at("paper").rows] == ["a"] and spec.at("paper").claims == ()
+    assert [j.row for j in expand(spec, "paper")] == ["a"]
+    path.write_text("name: s\nrows:\n  - {label: b, at_scale: {gpu: [x=2]}}\n")
+    with pytest.raises(ValueError, match="unknown scales"):
+        load_sweep(path)
+    path.write_text("name: s\nrows:\n  - {label: b, overide: [x=2]}\n")
+    with pytest.raises(ValueError, match="unknown keys"):
+        load_sweep(path)
+
+
+def test_workers_default_per_scale_capped_by_the_cores(monkeypatch):
+    import argparse
+
+    from dttd.reports import __main__ as cli
+
+    def workers(cores, **kw):
+        monkeypatch.setattr(cli, "usable_cores", lambda: cores)
+        args = {"scale": "cpu", "workers": None, "launcher": None, **kw}
+        return cli._workers(argparse.Namespace(**args))
+
+    assert workers(2) == 2 and workers(1) == 1 and workers(8, scale="paper") == 1
+    assert workers(8, workers=3) == 3 and workers(2, workers=3) == 2
+    assert workers(8, launcher="joblib") == 1  # a launcher runs the jobs its own way
+    with pytest.raises(SystemExit, match="at least 1"):
+        workers(2, workers=0)

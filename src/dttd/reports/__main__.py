@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from dttd.reports.sweep import (
+    DEFAULT_WORKERS,
     REPO,
     RUNTIME_OVERRIDES,
     SCALES,
@@ -33,6 +34,7 @@ from dttd.reports.sweep import (
     plan_run,
     replace_overrides,
     run_jobs,
+    usable_cores,
 )
 
 #: Every sweep file (``make ablation`` runs them all), in a stable order.
@@ -67,6 +69,9 @@ def _parser() -> argparse.ArgumentParser:
                           "hydra.launcher.partition=gpu")  # fmt: skip
     run.add_argument("--timeout", type=float, default=None, help="seconds per job")
     run.add_argument("--threads", type=int, default=None, help="OMP threads per job")
+    run.add_argument("--workers", type=int, default=None,
+                     help="local jobs at once (default per scale: cpu/smoke 2, paper/tiny 1; at "
+                          "most one per core); each gets cores/workers threads")  # fmt: skip
     return p
 
 
@@ -83,6 +88,17 @@ def _runtime(args, data_dir: Path) -> tuple[str, ...]:
     return tuple(replace_overrides(RUNTIME_OVERRIDES, [*extra, *getattr(args, "runtime", [])]))
 
 
+def _workers(args) -> int:
+    """Local jobs at once: ``--workers``, else the scale's default, at most one per core; a
+    launcher runs the jobs its own way."""
+    if getattr(args, "launcher", None):
+        return 1
+    requested = getattr(args, "workers", None)
+    if requested is not None and requested < 1:
+        raise SystemExit(f"error: --workers must be at least 1, got {requested}")
+    return max(1, min(requested or DEFAULT_WORKERS[args.scale], usable_cores()))
+
+
 def _print_plan(plan, scale: str) -> None:
     shared = {k: v for k, v in plan.shared.items() if len(v) > 1}
     done = len(plan.jobs) - len(plan.todo) - len(plan.running) - len(plan.invalid)
@@ -95,8 +111,9 @@ def _print_plan(plan, scale: str) -> None:
         print(f"{len(plan.datasets_to_generate)} synthetic datasets to generate: "
               + ", ".join(plan.datasets_to_generate))  # fmt: skip
     finish = time.strftime("%H:%M", time.localtime(time.time() + plan.estimate_seconds))
+    at_once = f", {plan.workers} at a time" if plan.workers > 1 else ""
     print(f"Estimate: {format_duration(plan.estimate_seconds)} at the {scale} scale "
-          f"({format_duration(plan.seconds_per_job)} per job, "
+          f"({format_duration(plan.seconds_per_job)} per job{at_once}, "
           f"{format_duration(plan.seconds_per_dataset)} per new dataset; done ~{finish}).")  # fmt: skip
 
 
@@ -123,7 +140,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    plan = plan_run(jobs, datasets, root, args.scale, data_dir)
+    workers = _workers(args)
+    plan = plan_run(jobs, datasets, root, args.scale, data_dir, workers=workers)
     _print_plan(plan, args.scale)
     for job in plan.invalid:  # before any work: these are never launched, the others are
         print(f"error: {describe_job(job)}: invalid config, not run: {job.error}", file=sys.stderr)
@@ -138,6 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             launcher_options=tuple(args.launcher_options),
             timeout=args.timeout,
             threads=args.threads,
+            workers=workers,
             data_dir=data_dir,
         )
         run_jobs(plan, root, options, echo=lambda line: print(line, flush=True))

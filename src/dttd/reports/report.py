@@ -245,6 +245,7 @@ def build_reports(
     root, out = Path(root), Path(out_dir)
     report = Report(out)
     results = collect(jobs, root)
+    specs = [spec.at(scale) for spec in specs]  # the rows and claims defined at this scale
     for spec in specs:
         table = build_table(spec, results, root)
         report.tables[spec.name] = table

@@ -19,6 +19,7 @@ a hash of ``conf/`` and the config schemas: any config change recomputes them.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -28,6 +29,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -95,6 +97,10 @@ MEASURED_JOB_SECONDS: dict[str, float] = {
     "tiny": 20.0,
     "paper": 6 * 3600.0,
 }
+#: Local jobs at once (``--workers``) by default, at most one per usable core. On the 2-core
+#: development machine two single-threaded jobs get more done than one job with two threads
+#: (``tools/probe_sweep_threads.py`` measures it); a GPU job (paper) takes the whole device.
+DEFAULT_WORKERS: dict[str, int] = {"cpu": 2, "smoke": 2, "tiny": 1, "paper": 1}
 #: Seconds to generate one synthetic dataset at each scale (the first job on it pays them):
 #: cpu: 500 frames of 320x240 in 16-17 s with 2 workers, plus indexing.
 MEASURED_DATASET_SECONDS: dict[str, float] = {
@@ -110,11 +116,14 @@ MEASURED_DATASET_SECONDS: dict[str, float] = {
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class RowSpec:
-    """One table row: a label, the key of its published figures (or None), its overrides."""
+    """One table row: a label, the key of its published figures (or None), its overrides; with
+    ``at_scale`` (scale -> overrides added at that scale) the row exists only at the scales it
+    names (e.g. an equal-time row whose epochs come from a step-time ratio measured there)."""
 
     label: str
     overrides: tuple[str, ...] = ()
     published: str | None = None
+    at_scale: tuple[tuple[str, tuple[str, ...]], ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -142,6 +151,21 @@ class SweepSpec:
     path: Path | None = None
     claims: tuple[ClaimSpec, ...] = ()
 
+    def at(self, scale: str) -> SweepSpec:
+        """This sweep as run at ``scale``: rows with an ``at_scale`` entry for it get its
+        overrides, rows without one (and the claims that name them) are left out."""
+        rows, kept = [], set()
+        for row in self.rows:
+            if row.at_scale is not None:
+                extra = dict(row.at_scale)
+                if scale not in extra:
+                    continue
+                row = RowSpec(row.label, (*row.overrides, *extra[scale]), row.published)
+            rows.append(row)
+            kept.add(row.label)
+        claims = tuple(c for c in self.claims if {c.better, c.than} <= kept)
+        return dataclasses.replace(self, rows=tuple(rows), claims=claims)
+
 
 def load_sweep(path_or_name: str | os.PathLike) -> SweepSpec:
     """Read ``sweeps/<name>.yaml`` (or a path). Raises ``ValueError`` naming what is wrong."""
@@ -161,11 +185,25 @@ def load_sweep(path_or_name: str | os.PathLike) -> SweepSpec:
     for i, row in enumerate(raw["rows"]):
         if not isinstance(row, Mapping) or "label" not in row:
             raise ValueError(f"{path}: rows[{i}] needs a 'label'")
+        if set(row) - {"label", "overrides", "published", "at_scale"}:
+            unknown_row = sorted(set(row) - {"label", "overrides", "published", "at_scale"})
+            raise ValueError(f"{path}: rows[{i}]: unknown keys {unknown_row}")
+        at_scale = row.get("at_scale")
+        if at_scale is not None:
+            if not isinstance(at_scale, Mapping) or not at_scale:
+                raise ValueError(f"{path}: rows[{i}].at_scale must map scales to override lists")
+            bad = sorted(set(map(str, at_scale)) - set(SCALES))
+            if bad:
+                raise ValueError(
+                    f"{path}: rows[{i}].at_scale: unknown scales {bad} (known: {sorted(SCALES)})"
+                )
+            at_scale = tuple((str(k), tuple(str(o) for o in v or ())) for k, v in at_scale.items())
         rows.append(
             RowSpec(
                 label=str(row["label"]),
                 overrides=tuple(str(o) for o in row.get("overrides") or ()),
                 published=row.get("published"),
+                at_scale=at_scale,
             )
         )
     labels = [r.label for r in rows]
@@ -283,6 +321,7 @@ def expand(
     """
     if scale not in SCALES:
         raise ValueError(f"unknown scale {scale!r}; choose from {sorted(SCALES)}")
+    spec = spec.at(scale)
     jobs = []
     for row in spec.rows:
         overrides = job_overrides(spec, row, scale, extra, replace)
@@ -301,7 +340,7 @@ def expand(
 def multirun_commands(spec: SweepSpec, scale: str, extra: Sequence[str] = ()) -> list[str]:
     """The plain Hydra multirun command lines equivalent to ``spec`` (one per row)."""
     lines = []
-    for row in spec.rows:
+    for row in spec.at(scale).rows:
         args = job_overrides(spec, row, scale, extra)
         lines.append("python src/train.py -m " + " ".join(_shell_quote(a) for a in args))
     return lines
@@ -576,11 +615,14 @@ class Plan:
     seconds_per_job: float
     seconds_per_dataset: float
     shared: dict[str, list[str]] = field(default_factory=dict)  # key -> "sweep: row" users
+    workers: int = 1  # local jobs at once
 
     @property
     def estimate_seconds(self) -> float:
+        """Wall time: the jobs ``workers`` at a time (``seconds_per_job`` is one job's wall
+        time as measured with the same number of workers), the datasets one after another."""
         return (
-            len(self.todo) * self.seconds_per_job
+            math.ceil(len(self.todo) / max(1, self.workers)) * self.seconds_per_job
             + len(self.datasets_to_generate) * self.seconds_per_dataset
         )
 
@@ -599,6 +641,7 @@ def plan_run(
     root: Path,
     scale: str,
     data_dir: Path,
+    workers: int = 1,
 ) -> Plan:
     """Deduplicate, find the unfinished jobs and the datasets they will generate, estimate."""
     jobs = unique_jobs(all_jobs)
@@ -625,6 +668,7 @@ def plan_run(
         seconds_per_job=measured or MEASURED_JOB_SECONDS[scale],
         seconds_per_dataset=MEASURED_DATASET_SECONDS[scale],
         shared=shared,
+        workers=workers,
     )
 
 
@@ -725,6 +769,9 @@ class RunOptions:
     launcher_options: tuple[str, ...] = ()
     timeout: float | None = None  # seconds per job; with a launcher, for the whole batch
     threads: int | None = None  # OMP/torch threads per job (None: torch's default)
+    #: local jobs run at once (no launcher); with more than one, each job gets
+    #: ``usable_cores() // workers`` threads unless ``threads`` is set
+    workers: int = 1
     #: where the jobs' synthetic datasets live (``paths.data_dir``); a batch generates the
     #: missing ones here before it starts (None: the repository's ``data/``)
     data_dir: Path | None = None
@@ -792,44 +839,88 @@ def run_job(job: Job, root: Path, options: RunOptions = RunOptions()) -> JobStat
     return job_status(directory)
 
 
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity mask, not the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
 def run_jobs(
     plan: Plan,
     root: Path,
     options: RunOptions = RunOptions(),
     echo: Callable[[str], None] = print,
 ) -> dict[str, JobStatus]:
-    """Run ``plan.todo`` one after the other, printing progress and a running ETA; with a
-    launcher (``options.launcher``), hand them all to it at once (:func:`launch_batch`).
+    """Run ``plan.todo`` locally, ``options.workers`` at a time, printing progress and a running
+    ETA; with a launcher (``options.launcher``), hand them all to it at once
+    (:func:`launch_batch`).
 
-    A failing job is recorded and the sweep goes on: the tables mark it as failed.
+    With several workers the missing synthetic datasets are generated first, one after the
+    other (two jobs would otherwise generate the same one into the same folder at once), and
+    each job gets an equal share of the cores. A failing job is recorded and the sweep goes on:
+    the tables mark it as failed.
     """
     if options.launcher:
         return launch_batch(plan, root, options, echo)
+    workers = max(1, min(options.workers, len(plan.todo) or 1))
+    if workers > 1:
+        if options.threads is None:
+            options = dataclasses.replace(options, threads=max(1, usable_cores() // workers))
+        generate_missing_datasets(plan.todo, options.data_dir or REPO / "data", echo)
+        echo(f"running {len(plan.todo)} jobs, {workers} at a time, {options.threads} "
+             f"thread(s) each")  # fmt: skip
     results: dict[str, JobStatus] = {}
     total = len(plan.todo)
     per_job = plan.seconds_per_job
     durations: list[float] = []
     started = time.perf_counter()
-    for i, job in enumerate(plan.todo, start=1):
-        directory = job_dir(root, job.key)
-        # Another runner on this host (a second `make ablation`) may have taken or finished the
+    lock = threading.Lock()
+    queue = iter(enumerate(plan.todo, start=1))
+    done = 0
+
+    def next_job() -> tuple[int, Job] | None:
+        # Another runner on this host (a second `make ablation`) may have taken or finished a
         # job since this plan was made: the runners share the work instead of repeating it.
-        if running_elsewhere(directory) or job_status(directory).state == "done":
-            echo(f"[{i}/{total}] {describe_job(job)}: taken by another runner, skipped")
-            continue
-        echo(f"[{i}/{total}] {describe_job(job)}  -> jobs/{job.key}")
-        status = run_job(job, root, options)
-        results[job.key] = status
-        if status.seconds:
-            durations.append(status.seconds)
-        per_job = _median(durations) or per_job
-        remaining = (total - i) * per_job
-        elapsed = time.perf_counter() - started
-        detail = "" if status.state == "done" else f" ({status.detail})"
-        echo(
-            f"      {status.state}{detail} in {format_duration(status.seconds or 0)}; "
-            f"elapsed {format_duration(elapsed)}, about {format_duration(remaining)} left"
-        )
+        with lock:
+            for i, job in queue:
+                directory = job_dir(root, job.key)
+                if running_elsewhere(directory) or job_status(directory).state == "done":
+                    echo(f"[{i}/{total}] {describe_job(job)}: taken by another runner, skipped")
+                    continue
+                echo(f"[{i}/{total}] {describe_job(job)}  -> jobs/{job.key}")
+                return i, job
+        return None
+
+    def worker() -> None:
+        nonlocal per_job, done
+        while (item := next_job()) is not None:
+            _, job = item
+            status = run_job(job, root, options)
+            with lock:
+                results[job.key] = status
+                done += 1
+                if status.seconds:
+                    durations.append(status.seconds)
+                per_job = _median(durations) or per_job
+                remaining = max(0, total - done) * per_job / workers
+                elapsed = time.perf_counter() - started
+                detail = "" if status.state == "done" else f" ({status.detail})"
+                echo(
+                    f"      {describe_job(job) + ': ' if workers > 1 else ''}{status.state}"
+                    f"{detail} in {format_duration(status.seconds or 0)}; elapsed "
+                    f"{format_duration(elapsed)}, about {format_duration(remaining)} left"
+                )
+
+    if workers == 1:
+        worker()
+    else:
+        threads = [threading.Thread(target=worker, daemon=True) for _ in range(workers)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
     return results
 
 
