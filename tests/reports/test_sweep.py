@@ -142,6 +142,21 @@ def test_plan_skips_finished_jobs_and_counts_shared_ones(tmp_path):
     assert plan.estimate_seconds == pytest.approx(42.0 + plan.seconds_per_dataset)
 
 
+def test_the_estimate_times_a_job_by_the_finished_jobs_of_its_row(tmp_path):
+    long, short = (Job("a", row, (), seed, (f"x={row}", f"seed={seed}"), f"{row}{seed}")
+                   for row in ("long", "short") for seed in "0")  # fmt: skip
+    for job, seconds in ((long, 100.0), (short, 10.0)):
+        write_done_job(tmp_path, job, block(1, 2, 3, 4))
+        record = tmp_path / "jobs" / job.key / "job.json"
+        record.write_text(json.dumps({"key": job.key, "status": "done", "seconds": seconds}))
+    todo = [Job("a", row, (), "1", (f"x={row}", "seed=1"), f"{row}1") for row in ("long", "short")]
+    todo.append(Job("a", "new", (), "1", ("x=new", "seed=1"), "new1"))  # no finished job: median
+    plan = plan_run([long, short, *todo], {}, tmp_path, "cpu", tmp_path, workers=2)
+    assert plan.seconds_per_job == 55.0 and plan.done_seconds == [100.0, 10.0]
+    assert plan.estimate_seconds == pytest.approx(100.0)  # the long job bounds (100+10+55)/2
+    assert plan.from_nothing_seconds == pytest.approx((110 + 165) / 2)
+
+
 def test_a_job_another_live_runner_holds_is_not_planned(tmp_path):
 
     job = Job("a", "r", (), "0", ("x=1",), "k1")
@@ -257,7 +272,7 @@ def test_local_workers_run_jobs_at_once_with_a_share_of_the_cores_each(tmp_path,
     monkeypatch.setattr(sweep, "generate_missing_datasets", lambda jobs, data_dir, echo: [])
     jobs = [Job("a", f"r{i}", (), "0", (f"x={i}",), f"k{i}") for i in range(3)]
     plan = plan_run(jobs, {}, tmp_path, "cpu", tmp_path, workers=2)
-    assert plan.estimate_seconds == pytest.approx(2 * plan.seconds_per_job)  # 2 rounds of jobs
+    assert plan.estimate_seconds == pytest.approx(1.5 * plan.seconds_per_job)  # 3 jobs, 2 at once
     lines: list[str] = []
     results = sweep.run_jobs(plan, tmp_path, RunOptions(workers=2, timeout=60), lines.append)
     assert sorted(results) == ["k0", "k1", "k2"]

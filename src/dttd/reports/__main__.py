@@ -113,8 +113,12 @@ def _print_plan(plan, scale: str) -> None:
     finish = time.strftime("%H:%M", time.localtime(time.time() + plan.estimate_seconds))
     at_once = f", {plan.workers} at a time" if plan.workers > 1 else ""
     print(f"Estimate: {format_duration(plan.estimate_seconds)} at the {scale} scale "
-          f"({format_duration(plan.seconds_per_job)} per job{at_once}, "
+          f"(median job {format_duration(plan.seconds_per_job)}{at_once}, "
           f"{format_duration(plan.seconds_per_dataset)} per new dataset; done ~{finish}).")  # fmt: skip
+    if plan.done_seconds:
+        print(f"From nothing: about {format_duration(plan.from_nothing_seconds)} of jobs "
+              f"({len(plan.done_seconds)} finished jobs' recorded times, "
+              f"{plan.workers} at a time, plus the estimate of the others).")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

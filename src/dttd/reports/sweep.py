@@ -616,15 +616,34 @@ class Plan:
     seconds_per_dataset: float
     shared: dict[str, list[str]] = field(default_factory=dict)  # key -> "sweep: row" users
     workers: int = 1  # local jobs at once
+    #: key -> expected seconds of each job to run: the median recorded time of the finished
+    #: jobs of the same row (an equal-time row trains longer than its neighbours), else
+    #: ``seconds_per_job``
+    todo_seconds: dict[str, float] = field(default_factory=dict)
+    #: recorded seconds of this plan's finished jobs (what they cost when they ran)
+    done_seconds: list[float] = field(default_factory=list)
+
+    def _job_seconds(self, job: Job) -> float:
+        return self.todo_seconds.get(job.key, self.seconds_per_job)
 
     @property
     def estimate_seconds(self) -> float:
-        """Wall time: the jobs ``workers`` at a time (``seconds_per_job`` is one job's wall
-        time as measured with the same number of workers), the datasets one after another."""
+        """Wall time: the jobs ``workers`` at a time (their seconds are wall times measured
+        with as many at once), the datasets one after another."""
+        jobs = sum(self._job_seconds(job) for job in self.todo)
+        longest = max((self._job_seconds(job) for job in self.todo), default=0.0)
         return (
-            math.ceil(len(self.todo) / max(1, self.workers)) * self.seconds_per_job
+            max(jobs / max(1, self.workers), longest)
             + len(self.datasets_to_generate) * self.seconds_per_dataset
         )
+
+    @property
+    def from_nothing_seconds(self) -> float:
+        """Wall time of the whole plan from an empty root: the recorded times of its finished
+        jobs plus the estimate of the others, ``workers`` at a time (datasets not counted)."""
+        jobs = sum(self.done_seconds) + sum(self._job_seconds(job) for job in self.todo)
+        jobs += len(self.running) * self.seconds_per_job
+        return jobs / max(1, self.workers)
 
 
 def _median(values: Sequence[float]) -> float | None:
@@ -659,6 +678,14 @@ def plan_run(
         if name and name not in missing and not _dataset_complete(data_dir / name):
             missing.append(name)
     measured = _median(finished_job_seconds(root))
+    by_row: dict[str, list[float]] = {}
+    done_seconds = []
+    for job in jobs_ok:
+        status = job_status(job_dir(root, job.key))
+        if status.state == "done" and status.seconds:
+            by_row.setdefault(job.row, []).append(float(status.seconds))
+            done_seconds.append(float(status.seconds))
+    todo_seconds = {j.key: s for j in todo if (s := _median(by_row.get(j.row, ()))) is not None}
     return Plan(
         jobs=jobs,
         todo=todo,
@@ -669,6 +696,8 @@ def plan_run(
         seconds_per_dataset=MEASURED_DATASET_SECONDS[scale],
         shared=shared,
         workers=workers,
+        todo_seconds=todo_seconds,
+        done_seconds=done_seconds,
     )
 
 
