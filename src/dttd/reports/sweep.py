@@ -922,11 +922,17 @@ def run_jobs(
                 return i, job
         return None
 
+    errors: list[BaseException] = []
+
     def worker() -> None:
         nonlocal per_job, done
-        while (item := next_job()) is not None:
+        while not errors and (item := next_job()) is not None:
             _, job = item
-            status = run_job(job, root, options)
+            try:
+                status = run_job(job, root, options)
+            except BaseException as err:  # the runner's own failure: stop, report after join
+                errors.append(err)
+                return
             with lock:
                 results[job.key] = status
                 done += 1
@@ -950,6 +956,8 @@ def run_jobs(
             thread.start()
         for thread in threads:
             thread.join()
+    if errors:
+        raise errors[0]
     return results
 
 
