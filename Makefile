@@ -54,7 +54,7 @@ format: $(STAMP) ## Apply ruff fixes and formatting
 
 SCALE ?= cpu
 .PHONY: ablation
-ablation: $(STAMP) ## Run every sweep in sweeps/ (SCALE=cpu: 78 jobs, 3 seeds, 2 at a time; SCALE=smoke: one seed, a quick look; `python -m dttd.reports estimate` says how long; SCALE=paper: GPU, add ARGS="-o data.root=... --launcher slurm_gpu"), reusing finished jobs, then write reports/$(SCALE)/
+ablation: $(STAMP) ## Run every sweep in sweeps/ (SCALE=cpu: 66 jobs, 3 seeds, 2 at a time; SCALE=smoke: one seed, a quick look; `python -m dttd.reports estimate` says how long; SCALE=paper: GPU, add ARGS="-o data.root=... --launcher slurm_gpu"), reusing finished jobs, then write reports/$(SCALE)/
 	$(PY) -m dttd.reports run --scale $(SCALE) $(ARGS)
 
 .PHONY: ablation-tables

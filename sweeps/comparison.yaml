@@ -5,9 +5,9 @@
 #   M8P4 + GFF's, so at the same steps it gets less time;
 # - "DenseFusion (equal time)": the same wall-clock budget as M8P4 + GFF: the preset's epochs
 #   times the measured step-time ratio of the two models at that scale
-#   (`python tools/probe_equal_time.py`, rounded; 3 -> 6 at the cpu scale, 1 -> 2 at smoke). The
-#   row exists only where the ratio was measured (at_scale): the paper scale needs it measured
-#   on its GPU first.
+#   (`python tools/probe_equal_time.py [--preset tiny]`, rounded; 3 -> 6 epochs at the cpu
+#   scale, 1 -> 2 at smoke, 1 -> 3 at tiny, whose widths differ). The row exists only where the
+#   ratio was measured (at_scale): the paper scale needs it measured on its GPU first.
 # On the scale's data, as every paper table: at experiment=paper DTTD-Mobile (or -o data.root=...),
 # at experiment=ablation_cpu the generated scene mix (so the DTTDNet row is the GFF table's own
 # job, run once). The same two models across the noise levels of the robustness sweep:
@@ -36,6 +36,7 @@ rows:
     at_scale:
       cpu: [trainer.max_epochs=6]
       smoke: [trainer.max_epochs=2]
+      tiny: [trainer.max_epochs=3]
 claims:
   - {claim: DTTDNet beats DenseFusion (same steps), better: DTTDNet (M8P4 + GFF), than: DenseFusion}
   - claim: DTTDNet beats DenseFusion (same time)

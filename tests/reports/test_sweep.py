@@ -75,7 +75,7 @@ def test_sweeps_cover_the_spec():
         "DenseFusion (equal time)"
     }
     noisy = expand(load_sweep("comparison_noise"), "cpu")
-    assert {j.row for j in noisy} == models
+    assert {j.row for j in noisy} == models - {"DenseFusion"}  # equal time only
     assert {dict(j.params)["data.synthetic.lidar.strength"] for j in noisy} == {
         dict(j.params)["data.synthetic.lidar.strength"] for j in robustness
     }

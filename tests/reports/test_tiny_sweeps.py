@@ -58,16 +58,17 @@ def test_rerun_reuses_finished_jobs_and_tables_rebuild_without_training(
 
 @pytest.mark.slow
 def test_every_sweep_runs_at_tiny_scale_with_shared_jobs_run_once(tmp_path):
-    """Every sweep, one seed, two noise strengths: 12 distinct jobs serve 20 table cells (the
+    """Every sweep, one seed, two noise strengths: 13 distinct jobs serve 21 table cells (the
     ablation tables' jobs are the noise sweeps' strength-1.0 jobs, the comparison tables'
-    DTTDNet rows the GFF and robustness tables' M8P4 + GFF jobs)."""
+    DTTDNet rows the GFF and robustness tables' M8P4 + GFF jobs, DenseFusion at equal time at
+    strength 1.0 both comparisons' job)."""
     reports = tmp_path / "reports"
     proc = run_reports("run", "--scale", "tiny", "--set", "seed=0",
                        "--set", "data.synthetic.lidar.strength=0.1,1.0",
                        "--root", str(tmp_path / "sweeps"), "--reports", str(reports),
                        "--data-dir", str(tmp_path / "data"), "--threads", "1", timeout=1800)  # fmt: skip
-    assert "12 distinct jobs (20 table cells; 4 jobs serve several tables)" in proc.stdout
-    assert len(list((tmp_path / "sweeps" / "jobs").iterdir())) == 12
+    assert "13 distinct jobs (21 table cells; 4 jobs serve several tables)" in proc.stdout
+    assert len(list((tmp_path / "sweeps" / "jobs").iterdir())) == 13
     for name in (
         "ablation_gff",
         "ablation_cdl",
