@@ -99,7 +99,7 @@ def _workers(args) -> int:
     return max(1, min(requested or DEFAULT_WORKERS[args.scale], usable_cores()))
 
 
-def _print_plan(plan, scale: str) -> None:
+def _print_plan(plan, scale: str, command: str) -> None:
     shared = {k: v for k, v in plan.shared.items() if len(v) > 1}
     done = len(plan.jobs) - len(plan.todo) - len(plan.running) - len(plan.invalid)
     running = f", {len(plan.running)} running in another runner" if plan.running else ""
@@ -115,7 +115,7 @@ def _print_plan(plan, scale: str) -> None:
     print(f"Estimate: {format_duration(plan.estimate_seconds)} at the {scale} scale "
           f"(median job {format_duration(plan.seconds_per_job)}{at_once}, "
           f"{format_duration(plan.seconds_per_dataset)} per new dataset; done ~{finish}).")  # fmt: skip
-    if plan.done_seconds:
+    if plan.done_seconds and command in ("run", "estimate"):
         print(f"From nothing: about {format_duration(plan.from_nothing_seconds)} of jobs "
               f"({len(plan.done_seconds)} finished jobs' recorded times, "
               f"{plan.workers} at a time, plus the estimate of the others).")  # fmt: skip
@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     workers = _workers(args)
     plan = plan_run(jobs, datasets, root, args.scale, data_dir, workers=workers)
-    _print_plan(plan, args.scale)
+    _print_plan(plan, args.scale, args.command)
     for job in plan.invalid:  # before any work: these are never launched, the others are
         print(f"error: {describe_job(job)}: invalid config, not run: {job.error}", file=sys.stderr)
     if args.command == "estimate":
