@@ -86,14 +86,14 @@ RUNTIME_OVERRIDES: tuple[str, ...] = ("logger=csv", "callbacks.progress_bar.refr
 _IGNORED_KEYS = ("hydra", "paths", "logger", "extras", "task_name", "tags", "gff", "ckpt_path")
 _IGNORED_CALLBACKS = ("progress_bar", "model_summary", "text_progress")
 
-#: Seconds per job for the up-front estimate, until this sweep root has timings of its own.
-#: cpu: the M8P4 + GFF and DenseFusion jobs of the comparison sweeps run one at a time on the
-#: 2-core development machine (2026-12-21; 147-418 s, the machine's speed drifting); smoke: the
-#: median job of a `make ablation SCALE=smoke` there (21 jobs, 16-38 s); tiny: a tiny job there;
-#: paper: a guess for one GPU (100 epochs of DTTD-Mobile), refined by the first finished job.
+#: Seconds per job for the up-front estimate, until this sweep root has timings of its own:
+#: one job's wall time with the scale's default workers at once. cpu: the median job of the CPU
+#: sweeps on the 2-core development machine (2026-12-21, mostly two at a time); smoke: the
+#: median job of a `make ablation SCALE=smoke` there (22 jobs, two at a time); tiny: a tiny job
+#: there; paper: a guess for one GPU (100 epochs of DTTD-Mobile), refined by the first job.
 MEASURED_JOB_SECONDS: dict[str, float] = {
-    "cpu": 170.0,
-    "smoke": 25.0,
+    "cpu": 260.0,
+    "smoke": 41.0,
     "tiny": 20.0,
     "paper": 6 * 3600.0,
 }
