@@ -7,7 +7,8 @@
 #   times the measured step-time ratio of the two models at that scale
 #   (`python tools/probe_equal_time.py [--preset tiny]`, rounded; 3 -> 6 epochs at the cpu
 #   scale, 1 -> 2 at smoke, 1 -> 3 at tiny, whose widths differ). The row exists only where the
-#   ratio was measured (at_scale): the paper scale needs it measured on its GPU first.
+#   ratio was measured (at_scale). At the paper scale both models train the paper's 100
+#   epochs, where they converge: the paper's protocol, the same-steps row.
 # On the scale's data, as every paper table: at experiment=paper DTTD-Mobile (or -o data.root=...),
 # at experiment=ablation_cpu the generated scene mix (so the DTTDNet row is the GFF table's own
 # job, run once). The same two models across the noise levels of the robustness sweep:

@@ -75,7 +75,9 @@ def test_sweeps_cover_the_spec():
         "DenseFusion (equal time)"
     }
     noisy = expand(load_sweep("comparison_noise"), "cpu")
-    assert {j.row for j in noisy} == models - {"DenseFusion"}  # equal time only
+    assert {j.row for j in noisy} == models - {"DenseFusion"}  # equal time at the CPU scales
+    noisy_paper = expand(load_sweep("comparison_noise"), "paper")  # the paper's 100 epochs
+    assert {j.row for j in noisy_paper} == models - {"DenseFusion (equal time)"}
     assert {dict(j.params)["data.synthetic.lidar.strength"] for j in noisy} == {
         dict(j.params)["data.synthetic.lidar.strength"] for j in robustness
     }
