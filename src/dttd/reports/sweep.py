@@ -167,6 +167,9 @@ class SweepSpec:
         return dataclasses.replace(self, rows=tuple(rows), claims=claims)
 
 
+_ROW_KEYS = frozenset({"label", "overrides", "published", "at_scale"})
+
+
 def load_sweep(path_or_name: str | os.PathLike) -> SweepSpec:
     """Read ``sweeps/<name>.yaml`` (or a path). Raises ``ValueError`` naming what is wrong."""
     path = Path(path_or_name)
@@ -185,9 +188,8 @@ def load_sweep(path_or_name: str | os.PathLike) -> SweepSpec:
     for i, row in enumerate(raw["rows"]):
         if not isinstance(row, Mapping) or "label" not in row:
             raise ValueError(f"{path}: rows[{i}] needs a 'label'")
-        if set(row) - {"label", "overrides", "published", "at_scale"}:
-            unknown_row = sorted(set(row) - {"label", "overrides", "published", "at_scale"})
-            raise ValueError(f"{path}: rows[{i}]: unknown keys {unknown_row}")
+        if set(row) - _ROW_KEYS:
+            raise ValueError(f"{path}: rows[{i}]: unknown keys {sorted(set(row) - _ROW_KEYS)}")
         at_scale = row.get("at_scale")
         if at_scale is not None:
             if not isinstance(at_scale, Mapping) or not at_scale:
@@ -669,7 +671,8 @@ def plan_run(
         shared.setdefault(job.key, []).append(f"{job.sweep}: {job.row}")
     invalid = [j for j in jobs if j.error]
     jobs_ok = [j for j in jobs if not j.error]
-    unfinished = [j for j in jobs_ok if job_status(job_dir(root, j.key)).state != "done"]
+    status = {j.key: job_status(job_dir(root, j.key)) for j in jobs_ok}  # read once per job
+    unfinished = [j for j in jobs_ok if status[j.key].state != "done"]
     running = [j for j in unfinished if running_elsewhere(job_dir(root, j.key))]
     todo = [j for j in unfinished if j not in running]
     missing = []
@@ -681,10 +684,10 @@ def plan_run(
     by_row: dict[str, list[float]] = {}
     done_seconds = []
     for job in jobs_ok:
-        status = job_status(job_dir(root, job.key))
-        if status.state == "done" and status.seconds:
-            by_row.setdefault(job.row, []).append(float(status.seconds))
-            done_seconds.append(float(status.seconds))
+        seconds = status[job.key].seconds
+        if status[job.key].state == "done" and seconds:
+            by_row.setdefault(job.row, []).append(float(seconds))
+            done_seconds.append(float(seconds))
     todo_seconds = {j.key: s for j in todo if (s := _median(by_row.get(j.row, ()))) is not None}
     return Plan(
         jobs=jobs,
@@ -909,7 +912,7 @@ def run_jobs(
     queue = iter(enumerate(plan.todo, start=1))
     done = 0
 
-    def next_job() -> tuple[int, Job] | None:
+    def next_job() -> Job | None:
         # Another runner on this host (a second `make ablation`) may have taken or finished a
         # job since this plan was made: the runners share the work instead of repeating it.
         with lock:
@@ -919,15 +922,14 @@ def run_jobs(
                     echo(f"[{i}/{total}] {describe_job(job)}: taken by another runner, skipped")
                     continue
                 echo(f"[{i}/{total}] {describe_job(job)}  -> jobs/{job.key}")
-                return i, job
+                return job
         return None
 
     errors: list[BaseException] = []
 
     def worker() -> None:
         nonlocal per_job, done
-        while not errors and (item := next_job()) is not None:
-            _, job = item
+        while not errors and (job := next_job()) is not None:
             try:
                 status = run_job(job, root, options)
             except BaseException as err:  # the runner's own failure: stop, report after join

@@ -144,6 +144,9 @@ def mean_std(values: Sequence[float | None]) -> tuple[float | None, float | None
     return mean, math.sqrt(var)
 
 
+_NOT_READ = object()
+
+
 @dataclass
 class TableRow:
     """One row of a table: its label, swept values, published figures, and its jobs."""
@@ -154,8 +157,8 @@ class TableRow:
     results: list[JobResult] = field(default_factory=list)
     #: the centroid + identity-rotation baseline scored by these jobs on their test splits
     is_baseline: bool = False
-    #: figure key -> Interval | None, and "__aligned__" -> the aligned per-instance runs
-    _intervals: dict = field(default_factory=dict, repr=False)
+    _intervals: dict = field(default_factory=dict, repr=False)  # figure key -> Interval | None
+    _aligned: Any = field(default=_NOT_READ, repr=False)  # aligned_instances(), read once
 
     @property
     def finished(self) -> list[JobResult]:
@@ -172,9 +175,9 @@ class TableRow:
         """Per-instance columns of every finished seed, aligned on (frame, obj_id); None for a
         baseline row (its jobs' files hold the model's predictions), a seed without the file,
         or seeds scored on different test instances."""
-        if "__aligned__" not in self._intervals:  # read and aligned once per row
-            self._intervals["__aligned__"] = self._align()
-        return self._intervals["__aligned__"]
+        if self._aligned is _NOT_READ:  # the files are read and aligned once per row
+            self._aligned = self._align()
+        return self._aligned
 
     def _align(self) -> list[dict] | None:
         if self.is_baseline or not self.finished:
