@@ -46,6 +46,7 @@ optim:
   decay_margin_factor: 0.8
   refine_margin: 0.013      # metres, mean validation ADD(S): a refiner starts training below it
   cosine_over: steps        # steps | budget: also end the cosine when trainer.max_time runs out
+  lr_scale: {}              # {submodule path or class name: factor}: that part at factor x the curve
 
 extras:
   print_config: true

@@ -12,7 +12,9 @@ rotation error, per family and pooled. Nothing is written into the run.
 ``--pose gt`` replaces the raw pose by the ground truth's canonical copy (what a perfect raw pose
 would be) for training and testing: how far the colours alone go once the geometry is right.
 ``--cache FILE`` keeps the collected instances (the slow part) for the next call.
-``--points``, ``--width``, ``--frequencies``: the probe's field (the shipped field's defaults).
+``--points``, ``--width``, ``--frequencies``: the probe's field (the shipped field's defaults);
+``--inlier-radius R`` (m): only the points within R of the model surface vote and fit;
+``--lr``: the probe's learning rate (cosine from it over ``--steps``).
 
     python tools/probe_appearance_copy.py <run>/checkpoints/last.ckpt [--steps 1250] [--pose gt]
 """
@@ -73,13 +75,22 @@ def collect(module, loader, limit: int) -> dict[str, torch.Tensor]:
 
 
 def train_probe(
-    net, data, steps: int, batch: int, symmetry_weight: float, seed: int, **field_options
+    net,
+    data,
+    steps: int,
+    batch: int,
+    symmetry_weight: float,
+    seed: int,
+    surface,
+    lr: float = 1e-3,
+    **field_options,
 ):
     from dttd.models.heads import AppearanceCopyClassifier
 
     torch.manual_seed(seed)
     probe = AppearanceCopyClassifier(net.num_classes, **field_options)
-    opt = torch.optim.AdamW(probe.parameters(), lr=1e-3, weight_decay=0.0)
+    probe.set_surface(surface)
+    opt = torch.optim.AdamW(probe.parameters(), lr=lr, weight_decay=0.0)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps, eta_min=1e-5)
     n = len(data["obj"])
     for step in range(steps):
@@ -128,6 +139,8 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=32, help="points that vote (of N)")
     ap.add_argument("--width", type=int, default=32, help="the colour field's hidden width")
     ap.add_argument("--frequencies", type=int, default=5, help="Fourier octaves")
+    ap.add_argument("--lr", type=float, default=1e-3, help="the probe's peak learning rate")
+    ap.add_argument("--inlier-radius", type=float, default=0.0, help="m; 0: every point votes")
     args = ap.parse_args()
     module, dm, loader, cfg = load_for_scoring(args.ckpt, args.split, augment=False)
     dm.setup("fit")  # the probe trains on the training split
@@ -147,9 +160,13 @@ def main() -> None:
             data["R_raw"], data["t_raw"] = data["R_canon"], data["t_canon"]
     weight = float(cfg.loss.get("symmetry_weight", 0.02))
     print(f"training the probe on {len(train['obj'])} instances: {args.steps} steps x {args.batch}")
-    field = {"points": args.points, "width": args.width, "frequencies": args.frequencies}
+    field = {"points": args.points, "width": args.width, "frequencies": args.frequencies,
+             "inlier_radius": args.inlier_radius}  # fmt: skip
     print(f"colour field: {field}")
-    probe = train_probe(net, train, args.steps, args.batch, weight, args.seed, **field)
+    surface = {int(k): torch.as_tensor(v) for k, v in dm.eval_model_points.items()}
+    probe = train_probe(
+        net, train, args.steps, args.batch, weight, args.seed, surface, lr=args.lr, **field
+    )
     decisions = {"network": held["net_copy"], "probe": decide(probe, net, held)}
     options = metric_options(dm)
     results = {}

@@ -67,6 +67,12 @@ VARIANTS: dict[str, list[str]] = {
     "recipe-copy64": ["model.copy_points=32"],
     "recipe+copy128": ["model.copy_points=128"],
     "recipe-fp32": ["trainer.precision=auto"],
+    "recipe-field_lr-copy_eval128": ["optim.lr_scale={}", "model.copy_points_eval=0"],
+    "recipe-field_lr30-copy_eval128": [
+        "optim.lr_scale.AppearanceCopyClassifier=10",
+        "model.copy_points_eval=0",
+    ],
+    "recipe-field_lr30": ["optim.lr_scale.AppearanceCopyClassifier=10"],
     "recipe": [],
 }
 

@@ -3,6 +3,7 @@ and split, and the metric object's options from that data (imported by the tools
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -51,3 +52,27 @@ def print_side_by_side(results: dict[str, dict], figures, title: str) -> None:
                   for n in names]  # fmt: skip
         cells = [" / ".join(f"{b[fig]:.{digits}f}" for b in blocks) for fig, _, digits in figures]
         print(f"| {row} ({blocks[0]['count']}) | " + " | ".join(cells) + " |")
+
+
+#: The figures the tools that compare settings of one checkpoint print.
+SETTING_FIGURES = (("add_auc", "ADD AUC", 2), ("add_lt_2cm", "ADD<2cm %", 1),
+                   ("rot_err_sym_median", "R sym. deg", 1), ("mssd_ar", "AR MSSD", 2))  # fmt: skip
+
+
+def score_settings(
+    module, dm, loader, settings: Mapping[str, Callable[[Any], None]]
+) -> dict[str, dict]:
+    """Run ``loader`` once, and every batch under each setting (name -> a function that sets
+    the network up, called with it before that setting's pass): ``{name: PoseMetrics.compute()}``
+    with the project's metric object."""
+    from dttd.metrics import PoseMetrics
+
+    options = metric_options(dm)
+    metrics = {name: PoseMetrics(**options) for name in settings}
+    with torch.no_grad():
+        for batch in loader:
+            for name, apply in settings.items():
+                apply(module.net)
+                R, t, _ = module.net.select_pose(module(batch))
+                metrics[name].update(R, t, batch["R"], batch["t"], batch["obj_id"])
+    return {name: m.compute() for name, m in metrics.items()}

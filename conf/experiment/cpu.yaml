@@ -43,6 +43,13 @@ optim:
   # DenseFusion's refiner (model.refine_iterations > 0) starts once the mean validation ADD(S)
   # is below this: the release's 0.013 m is far below what this scale reaches.
   refine_margin: 0.05
+  # The appearance copy classifier's colour field is a small regression of its own (the
+  # pixels' colours at their ground-truth object coordinates) and learns too slowly at the
+  # network's rate; at 30x the copy is told right far more often (README, the recipe table).
+  # (A network without that classifier, e.g. DenseFusion's pooled one, trains as before; the
+  # run's log says the scale was not applied.)
+  lr_scale:
+    AppearanceCopyClassifier: 30.0
 
 trainer:
   max_epochs: 16

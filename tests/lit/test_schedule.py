@@ -13,7 +13,7 @@ import torch
 
 from dttd.lit.baseline import centroid_baseline
 from dttd.lit.callbacks import AtomicCheckpointIO, DenseFusionDecay
-from dttd.lit.schedule import WarmupCosineLR, warmup_cosine
+from dttd.lit.schedule import WarmupCosineLR, scaled_param_groups, warmup_cosine
 
 
 def _optimizer(lr=1.0):
@@ -79,6 +79,50 @@ def test_a_time_budget_ends_the_cosine_when_it_runs_out_first():
     resumed.load_state_dict(torch.load(buf, weights_only=True))
     assert resumed.last_epoch == sched.last_epoch
     assert resumed.current() == pytest.approx(0.1 + 0.45 * (1 + math.cos(math.pi * 0.5)))
+
+
+def _two_part_net():
+    net = torch.nn.Module()
+    net.body = torch.nn.Linear(2, 2)
+    net.field = torch.nn.Sequential(torch.nn.Linear(2, 2), torch.nn.Linear(2, 1))
+    return net
+
+
+def test_scaled_groups_follow_the_curve_times_their_factor():
+    """``optim.lr_scale``: the named submodule's parameters in a group of their own that runs
+    the same warm-up, cosine and decay at the factor times the rest's rate."""
+    net = _two_part_net()
+    groups, unmatched = scaled_param_groups(net, {"field": 10.0})
+    assert [g["lr_scale"] for g in groups] == [1.0, 10.0] and unmatched == []
+    assert {id(p) for p in groups[0]["params"]} == {id(p) for p in net.body.parameters()}
+    assert {id(p) for p in groups[1]["params"]} == {id(p) for p in net.field.parameters()}
+    opt = torch.optim.AdamW(groups, lr=1.0)
+    sched = WarmupCosineLR(opt, max_lr=1e-3, min_lr=1e-5, warmup_steps=4, total_steps=20)
+    for _ in range(12):
+        body, field = (g["lr"] for g in opt.param_groups)
+        assert field == pytest.approx(10.0 * body) and body == pytest.approx(sched.current())
+        opt.step()
+        sched.step()
+    assert opt.param_groups[0]["lr"] > 0
+    sched.decay(0.3)
+    body, field = (g["lr"] for g in opt.param_groups)
+    assert field == pytest.approx(10.0 * body) and body == pytest.approx(sched.current())
+    # Without a scale every parameter is in the one group, as before.
+    (only,), _ = scaled_param_groups(net, {})
+    assert len(only["params"]) == len(list(net.parameters())) and only["lr_scale"] == 1.0
+
+
+def test_parts_are_named_by_path_or_class_and_a_missing_one_is_reported():
+    net = _two_part_net()
+    # By class: both Linear layers of the field and the body's one; the outer name wins.
+    groups, _ = scaled_param_groups(net, {"field": 3.0, "Linear": 2.0})
+    assert [(g["lr_scale"], len(g["params"])) for g in groups] == [(1.0, 0), (3.0, 4), (2.0, 2)]
+    # A dotted path selects a part of a part; "fiel" is no part (not a prefix match).
+    groups, unmatched = scaled_param_groups(net, {"field.1": 2.0, "fiel": 5.0})
+    assert len(groups[1]["params"]) == 2 and unmatched == ["fiel"]
+    assert len(groups) == 2  # no empty group for the missing part
+    with pytest.raises(ValueError, match="must be > 0"):
+        scaled_param_groups(net, {"field": 0.0})
 
 
 def test_schedule_rejects_bad_bounds():

@@ -448,3 +448,95 @@ def test_the_colour_field_can_be_fitted_under_the_ground_truth_pose():
     assert torch.allclose(parts["appearance"], out["appearance_fit"].mean())
     with pytest.raises(ValueError, match="copy_fit_pose"):
         DTTDNet(2, copy_fit_pose="pred", **kw)
+
+
+def test_points_off_the_surface_do_not_vote_with_an_inlier_radius():
+    """``inlier_radius``: a point farther than it from the class's surface under the pose
+    (a flying pixel, the background) changes neither the logits nor the fit; without a
+    surface for the class, with no point near it, or with the radius 0, every point votes."""
+    from dttd.models.heads import AppearanceCopyClassifier
+
+    gen = torch.Generator().manual_seed(7)
+    grid = torch.stack(
+        torch.meshgrid(
+            torch.linspace(-0.05, 0.05, 8), torch.linspace(-0.05, 0.05, 8), indexing="ij"
+        ),
+        -1,
+    )
+    plane = torch.cat([grid.reshape(-1, 2), torch.zeros(64, 1)], -1)  # z = 0, 64 points
+    clf = AppearanceCopyClassifier(num_classes=2, points=8, inlier_radius=0.01, surface_points=32)
+    clf.set_surface({0: plane})  # class 1 has no surface
+    assert clf.surface_set.tolist() == [True, False]
+    B, K = 2, 4
+    points = torch.cat(
+        [
+            plane[torch.randperm(64, generator=gen)[:6]],
+            torch.tensor([[0.0, 0.0, 0.1], [0.02, 0.0, -0.05]]),
+        ]
+    )  # two off it
+    points = points.expand(B, -1, -1).clone()
+    colours = torch.randn(B, 8, 3, generator=gen)
+    R, t = torch.eye(3).expand(B, 3, 3), torch.zeros(B, 3)
+    copies = torch.eye(4).repeat(B, K, 1, 1)
+    copies[..., :3, :3] = random_rotation(B * K, generator=gen).view(B, K, 3, 3)
+    obj = torch.tensor([0, 1])
+    before = clf(colours, points, R, t, copies, obj)
+    fit_before = clf.fit_at(colours, points, R, t, obj)
+    moved = colours.clone()
+    moved[:, 6:] += 2.0  # the off-surface points' colours
+    after = clf(moved, points, R, t, copies, obj)
+    for b, a in zip(before, after):
+        assert torch.equal(a[0], b[0])  # class 0: the outliers do not vote
+        assert not torch.allclose(a[1], b[1])  # class 1: no surface, every point votes
+    fit_after = clf.fit_at(moved, points, R, t, obj)
+    assert fit_after[0] == fit_before[0] and fit_after[1] != fit_before[1]
+    far = points + torch.tensor([0.0, 0.0, 0.5])  # no point near the surface: all vote
+    assert not torch.allclose(clf(moved, far, R, t, copies, obj)[0][0],
+                              clf(colours, far, R, t, copies, obj)[0][0])  # fmt: skip
+    plain = AppearanceCopyClassifier(num_classes=2, points=8)
+    plain.set_surface({0: plane})  # radius 0: nothing to fill, every point votes
+    assert plain.surface.shape == (2, 0, 3)
+    assert not torch.allclose(plain(moved, points, R, t, copies, obj)[0][0],
+                              plain(colours, points, R, t, copies, obj)[0][0])  # fmt: skip
+    # A checkpoint from before the surface buffer loads (strictly), keeping every point.
+    old = {k: v for k, v in plain.state_dict().items() if not k.startswith("surface")}
+    AppearanceCopyClassifier(num_classes=2, points=8).load_state_dict(old)
+
+
+def test_the_network_fills_the_classifiers_surface_from_the_model_points():
+    net = DTTDNet(2, num_points=16, modality_layers=1, pointwise_layers=1, symmetry_copies=24,
+                  copy_classifier="appearance", copy_inlier_radius=0.01, **TINY_NET)  # fmt: skip
+    points = {0: 0.03 * torch.randn(50, 3), 1: 0.02 * torch.randn(70, 3)}
+    net.set_symmetries(*_table(BOX, CAN), model_points=points)
+    head = net.symmetry_head
+    assert head.surface_set.all() and head.surface.shape == (2, 1024, 3)
+    for c, pts in points.items():  # every stored point is one of the class's own
+        assert (head.surface[c][:, None] == pts[None]).all(-1).any(-1).all()
+
+
+def test_copy_points_eval_sets_how_many_points_vote_in_eval_mode():
+    """``copy_points_eval``: in eval mode the first ``copy_points_eval`` points vote (a later
+    point's colour moves the logits there), in training the first ``copy_points`` only."""
+    net = DTTDNet(2, num_points=16, modality_layers=1, pointwise_layers=1, symmetry_copies=24,
+                  copy_classifier="appearance", copy_points=4, copy_points_eval=12,
+                  **TINY_NET)  # fmt: skip
+    net.set_symmetries(*_table(BOX, CAN))
+    head = net.symmetry_head
+    gen = torch.Generator().manual_seed(4)
+    colours, points = torch.randn(2, 16, 3, generator=gen), torch.randn(2, 16, 3, generator=gen)
+    R, t, obj = random_rotation(2, generator=gen), torch.zeros(2, 3), torch.tensor([0, 1])
+    copies = net.symmetry_table[obj]
+    later = colours.clone()
+    later[:, 10] += 1.0
+    for training, moves in ((True, False), (False, True)):
+        head.train(training)
+        a, b = (
+            head(colours, points, R, t, copies, obj)[0],
+            head(later, points, R, t, copies, obj)[0],
+        )
+        assert torch.allclose(a, b) is not moves
+        fit_a, fit_b = (head.fit_at(c, points, R, t, obj) for c in (colours, later))
+        assert torch.allclose(fit_a, fit_b) is not moves
+    default = DTTDNet(2, num_points=16, modality_layers=1, pointwise_layers=1, symmetry_copies=24,
+                      copy_classifier="appearance", copy_points=4, **TINY_NET)  # fmt: skip
+    assert default.symmetry_head.eval_points == 4

@@ -106,6 +106,8 @@ class OptimConfig:
     # The cosine's clock: "steps" (the paper's), or "budget": whichever of the step budget and
     # trainer.max_time ends first (a time-limited run then ends annealed).
     cosine_over: str = "steps"
+    # {submodule path or class name: factor}: its parameters follow the curve times the factor.
+    lr_scale: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass

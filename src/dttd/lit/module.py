@@ -26,6 +26,7 @@ epoch's batches were skipped.
 
 from __future__ import annotations
 
+import logging
 import math
 import random
 from collections.abc import Mapping
@@ -42,7 +43,7 @@ from torchmetrics import MeanMetric
 
 from dttd.lit.baseline import centroid_baseline
 from dttd.lit.outputs import per_object_rows, to_builtin, write_test_outputs
-from dttd.lit.schedule import WarmupCosineLR
+from dttd.lit.schedule import WarmupCosineLR, scaled_param_groups
 from dttd.metrics.spec import logged_keys
 
 if TYPE_CHECKING:
@@ -52,6 +53,8 @@ __all__ = ["METRIC_KEYS", "DTTDLitModule", "NonFiniteLossError", "shape_symmetry
 
 #: PoseMetrics figures logged per stage (pooled over all instances): the spec table's.
 METRIC_KEYS = logged_keys()
+
+log = logging.getLogger(__name__)
 
 
 def shape_symmetry_table(
@@ -579,8 +582,13 @@ class DTTDLitModule(pl.LightningModule):
     def configure_optimizers(self):
         o = self.hparams["optim"]
         assert self.net is not None, "the network is built in configure_model"
+        lr_scale = {str(k): float(v) for k, v in (o.get("lr_scale") or {}).items()}
+        groups, unmatched = scaled_param_groups(self.net, lr_scale)
+        if unmatched:  # e.g. the CPU preset's copy classifier scale on a network without one
+            log.info("optim.lr_scale: %s is no part of %s, not applied",
+                     ", ".join(unmatched), type(self.net).__name__)  # fmt: skip
         optimizer = torch.optim.AdamW(
-            self.net.parameters(),
+            groups,
             lr=float(o["lr"]),
             weight_decay=float(o["weight_decay"]),
             betas=tuple(float(b) for b in o["betas"]),

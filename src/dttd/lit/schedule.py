@@ -11,19 +11,22 @@ the step budget and the time budget (``trainer.max_time``) ends first: its posit
 ``max(step progress, progress())``, with ``progress()`` the used fraction of the time budget.
 A run stopped by its time limit then ends annealed instead of wherever its step schedule was
 (and is no longer reproducible step for step: the curve depends on the machine's speed).
+
+A parameter group with an ``lr_scale`` entry follows the same curve times that factor
+(:func:`scaled_param_groups`, ``optim.lr_scale``).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
-from torch import Tensor
+from torch import Tensor, nn
 from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LRScheduler
 
-__all__ = ["WarmupCosineLR", "warmup_cosine"]
+__all__ = ["WarmupCosineLR", "scaled_param_groups", "warmup_cosine"]
 
 
 def warmup_cosine(
@@ -42,6 +45,32 @@ def warmup_cosine(
     span = max(1, total_steps - warmup_steps)
     progress = min(1.0, max((step - warmup_steps) / span, time_progress))
     return min_lr + 0.5 * (max_lr - min_lr) * (1.0 + math.cos(math.pi * progress))
+
+
+def scaled_param_groups(
+    net: nn.Module, lr_scale: Mapping[str, float]
+) -> tuple[list[dict[str, Any]], list[str]]:
+    """``net``'s parameters as optimiser groups, ``lr_scale`` (``optim.lr_scale``) naming parts
+    of it by submodule path (``"heads.conv_r"``, as in ``named_modules``) or by class name
+    (``"AppearanceCopyClassifier"``) with their factor: each such part's parameters in a group
+    with that ``lr_scale``, the rest in the first group (scale 1); the outermost named part
+    counts. Returns the groups and the names that match no part of ``net`` (a network without
+    that part: the caller says so). Raises ``ValueError`` for a scale that is not positive."""
+    for name, scale in lr_scale.items():
+        if not float(scale) > 0:
+            raise ValueError(f"optim.lr_scale.{name}: the scale must be > 0, got {scale}")
+    owner: dict[int, str] = {}
+    for mname, module in net.named_modules():
+        key = mname if mname in lr_scale else type(module).__name__
+        if mname and key in lr_scale:
+            for param in module.parameters():
+                owner.setdefault(id(param), key)
+    groups: dict[str, list[nn.Parameter]] = {"": []} | {name: [] for name in lr_scale}
+    for param in net.parameters():
+        groups[owner.get(id(param), "")].append(param)
+    unmatched = [n for n in lr_scale if not groups[n]]
+    scaled = [{"params": groups[n], "lr_scale": float(lr_scale[n])} for n in lr_scale if groups[n]]
+    return [{"params": groups[""], "lr_scale": 1.0}, *scaled], unmatched
 
 
 class WarmupCosineLR(LRScheduler):
@@ -93,4 +122,6 @@ class WarmupCosineLR(LRScheduler):
         return {k: v for k, v in super().state_dict().items() if k != "progress"}
 
     def get_lr(self) -> list[float | Tensor]:  # LRScheduler's signature (these are floats)
-        return [self.current() for _ in self.optimizer.param_groups]
+        """Each parameter group at the curve times its ``lr_scale`` (1 where it has none)."""
+        lr = self.current()
+        return [lr * float(g.get("lr_scale", 1.0)) for g in self.optimizer.param_groups]

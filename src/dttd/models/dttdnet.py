@@ -111,6 +111,12 @@ class DTTDNet(SymmetryCopies, nn.Module):
         pose, ``out["copy_fit"]``) or ``"gt"`` (under the ground-truth pose itself, which the
         training step passes as ``fit_pose``: ``out["appearance_fit"] (B,)``; a sharp target
         from the first step, however wrong the raw pose still is).
+    copy_points_eval: with ``copy_classifier="appearance"``, how many points vote in eval mode
+        (validation, test, inference); 0: ``copy_points``. At test time the vote's cost is
+        small beside the training step's, and more points read the print better.
+    copy_inlier_radius: with ``copy_classifier="appearance"``, > 0 (m): only the points within
+        that distance of the object's model surface under the pose vote for the copy and fit the
+        field (LiDAR's flying pixels and background pixels do not); 0: every voting point.
     decoder_init_scale: initial gain of the decoder's final LayerNorm (1.0 as official: the
         reconstruction starts with a spread of about 1 m against centimetre-sized objects, and
         the Chamfer term dominates the first part of training; e.g. 0.03 starts it object-sized).
@@ -160,6 +166,8 @@ class DTTDNet(SymmetryCopies, nn.Module):
         copy_cnn_width: int = 0,
         copy_points: int = 32,
         copy_fit_pose: str = "raw",
+        copy_inlier_radius: float = 0.0,
+        copy_points_eval: int = 0,
     ):
         super().__init__()
         if modality_layers < 0 or pointwise_layers < 0 or modality_layers + pointwise_layers == 0:
@@ -244,7 +252,12 @@ class DTTDNet(SymmetryCopies, nn.Module):
             if copy_classifier == "texture":
                 self.symmetry_head = TextureCopyClassifier(3 + d_rgb, num_classes)
             elif copy_classifier == "appearance":
-                self.symmetry_head = AppearanceCopyClassifier(num_classes, points=copy_points)
+                self.symmetry_head = AppearanceCopyClassifier(
+                    num_classes,
+                    points=copy_points,
+                    inlier_radius=copy_inlier_radius,
+                    eval_points=copy_points_eval,
+                )
             else:
                 self.copy_cnn = CropCNN(copy_cnn_width) if copy_cnn_width > 0 else None
                 extra = self.copy_cnn.out_dim if self.copy_cnn is not None else 0

@@ -203,7 +203,23 @@ class AppearanceCopyClassifier(_CopyField):
     ``valid (B, K)``: which copies exist (a box has 4 of the 72 a can has); the field is then
     evaluated at those only, and the others get logit and fit 0 (mask them). An export
     (``torch.export``) evaluates every copy, as data-dependent shapes do not export.
+
+    ``eval_points`` > 0: how many points vote in eval mode (validation, test, inference,
+    export); 0: ``points`` as in training.
+
+    ``inlier_radius`` (m) > 0: only the points within that distance of the object's surface
+    under the pose vote and fit (the means above become means over those points). A LiDAR
+    crop's points include flying pixels at the object's edges and background pixels (about a
+    fifth lie over 1 cm from the surface under the ground truth on the tabletop data,
+    ``tools/probe_point_outliers.py``), where the field extrapolates differently under each
+    copy and the pixel is not the object's colour. The distance is the same under every copy
+    (shape symmetries map the surface onto itself). The surface is ``surface_points`` of each
+    class's model points, a buffer filled by :meth:`set_surface` (saved with the weights); a
+    class without them, or an instance with no point that near, keeps all its points.
     """
+
+    surface: torch.Tensor
+    surface_set: torch.Tensor
 
     def __init__(
         self,
@@ -213,11 +229,67 @@ class AppearanceCopyClassifier(_CopyField):
         length: float = 0.1,
         points: int = 32,
         class_dim: int = 16,
+        inlier_radius: float = 0.0,
+        surface_points: int = 1024,
+        eval_points: int = 0,
     ):
         super().__init__(points, frequencies, length)
+        if inlier_radius < 0 or surface_points < 1 or eval_points < 0:
+            raise ValueError(
+                f"need inlier_radius >= 0, surface_points >= 1 and eval_points >= 0, got "
+                f"{inlier_radius}, {surface_points}, {eval_points}"
+            )
+        self.eval_points = int(eval_points) or self.points
         self.embed = nn.Embedding(num_classes, class_dim)
         self.field = ClassHead(3 + 6 * frequencies + class_dim, num_classes, 3, (width, width))
         self.log_scale = nn.Parameter(torch.tensor(math.log(4.0)))
+        self.inlier_radius = float(inlier_radius)
+        size = surface_points if self.inlier_radius > 0 else 0  # no buffer weight when off
+        self.register_buffer("surface", torch.zeros(num_classes, size, 3))
+        self.register_buffer("surface_set", torch.zeros(num_classes, dtype=torch.bool))
+        self._register_load_state_dict_pre_hook(self._keep_surface_if_absent)
+
+    def _keep_surface_if_absent(self, state_dict, prefix, *args) -> None:
+        """Checkpoints from before the surface buffer existed keep this one (empty: all points
+        vote, as they were trained)."""
+        for name in ("surface", "surface_set"):
+            state_dict.setdefault(prefix + name, getattr(self, name).detach().clone())
+
+    def voting_points(self) -> int:
+        """How many of the first observed points vote: ``points`` in training, ``eval_points``
+        in eval mode (the vote's cost matters less there than the training step's)."""
+        return self.points if self.training else self.eval_points
+
+    def set_surface(self, model_points: Mapping[int, torch.Tensor]) -> None:
+        """Fill the surface buffer from ``{class: (M, 3) metres}``: ``surface_points`` of each
+        class's points, evenly strided (repeated where it has fewer). No-op when
+        ``inlier_radius`` is 0."""
+        C, size = self.surface.shape[:2]
+        if size == 0:
+            return
+        with torch.no_grad():
+            self.surface.zero_()
+            self.surface_set.zero_()
+            for c, pts in model_points.items():
+                if not 0 <= int(c) < C or len(pts) == 0:
+                    continue
+                pts = torch.as_tensor(pts).to(self.surface)
+                idx = torch.linspace(0, len(pts) - 1, size).round().long()
+                self.surface[int(c)] = pts[idx]
+                self.surface_set[int(c)] = True
+
+    def inlier_weights(self, local: torch.Tensor, obj_id: torch.Tensor) -> torch.Tensor:
+        """``local (B, N, 3)`` object-frame points (m) -> ``(B, N)`` weights summing to 1 per
+        instance: uniform over the points within ``inlier_radius`` of the surface (all points
+        where there is no surface or no such point)."""
+        B, N, _ = local.shape
+        if self.surface.shape[1] == 0:
+            return local.new_full((B, N), 1.0 / N)
+        near = torch.cdist(local, self.surface[obj_id]).amin(-1) < self.inlier_radius
+        near = near | ~self.surface_set[obj_id][:, None]
+        near = torch.where(near.any(1, keepdim=True), near, torch.ones_like(near))
+        w = near.to(local.dtype)
+        return w / w.sum(1, keepdim=True)
 
     def colour_at(self, x: torch.Tensor, obj_id: torch.Tensor) -> torch.Tensor:
         """``x (B, M, 3)`` object coordinates (m) -> the field's colours ``(B, M, 3)``."""
@@ -226,30 +298,35 @@ class AppearanceCopyClassifier(_CopyField):
     def forward(
         self, colours, points, R, t, copies, obj_id, valid: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        colours, points = colours[:, : self.points], points[:, : self.points]
+        P = self.voting_points()
+        colours, points = colours[:, :P], points[:, :P]
         B, N, _ = points.shape
         K = copies.shape[1]
+        local = self.local_coordinates(points, R, t)  # (B, N, 3)
+        w = self.inlier_weights(local, obj_id)[:, None, :, None]  # (B, 1, N, 1)
         if valid is None or torch.compiler.is_exporting():
             at = self.object_coordinates(points, R, t, copies)  # (B, K, N, 3)
             pred = self.colour_at(at.reshape(B, K * N, 3), obj_id).view(B, K, N, 3)
             err = pred - colours[:, None]
         else:
             b, k = valid.nonzero(as_tuple=True)  # (M,) the existing (instance, copy) pairs
-            local = self.local_coordinates(points, R, t)  # (B, N, 3)
             S = copies[b, k]  # (M, 4, 4)
             at = local[b] @ S[:, :3, :3].transpose(1, 2) + S[:, None, :3, 3]  # (M, N, 3)
             pairs_err = self.colour_at(at, obj_id[b]) - colours[b]  # (M, N, 3)
             err = pairs_err.new_zeros(B, K, N, 3).index_put((b, k), pairs_err)
-        fit = err.square().mean((-1, -2))  # (B, K)
-        centred = err - err.mean(2, keepdim=True)
-        return -self.log_scale.exp() * centred.square().mean((-1, -2)), fit
+        fit = (err.square() * w).sum(2).mean(-1)  # (B, K)
+        centred = err - (err * w).sum(2, keepdim=True)
+        return -self.log_scale.exp() * (centred.square() * w).sum(2).mean(-1), fit
 
     def fit_at(self, colours, points, R, t, obj_id) -> torch.Tensor:
         """The field's fit to the colours where the points lie under the pose ``(R, t)`` itself
-        (e.g. the ground truth's), ``(B,)``: ``mean_i || f_c(R^T (x_i - t)) - colour_i ||^2``."""
-        colours, points = colours[:, : self.points], points[:, : self.points]
+        (e.g. the ground truth's), ``(B,)``: ``mean_i || f_c(R^T (x_i - t)) - colour_i ||^2``
+        over the voting points (the inliers, with an ``inlier_radius``)."""
+        P = self.voting_points()
+        colours, points = colours[:, :P], points[:, :P]
         local = self.local_coordinates(points, R, t)  # (B, N, 3)
-        return (self.colour_at(local, obj_id) - colours).square().mean((-1, -2))
+        w = self.inlier_weights(local, obj_id)[..., None]  # (B, N, 1)
+        return ((self.colour_at(local, obj_id) - colours).square() * w).sum(1).mean(-1)
 
 
 def rotation_from_6d(x: torch.Tensor) -> torch.Tensor:
@@ -375,7 +452,7 @@ class SymmetryCopies:
         padding after ``counts (num_classes,)`` copies) with ``K' <= symmetry_copies``, and from
         ``model_points`` ``{class: (M, 3) metres}`` (at most ``max_points`` of each, evenly
         strided) the copies' distance table ``symmetry_cost`` (classes left out: none, so the
-        argmax)."""
+        argmax) and an appearance copy classifier's surface (:meth:`AppearanceCopyClassifier.set_surface`)."""
         if self.symmetry_head is None:
             raise RuntimeError("set_symmetries needs a network built with symmetry_copies > 0")
         C, K = table.shape[:2]
@@ -391,6 +468,9 @@ class SymmetryCopies:
             k = torch.arange(self.symmetry_copies, device=counts.device)
             self.symmetry_valid.copy_(k[None] < counts[:, None].clamp_min(1))
             self.symmetry_cost.zero_()
+            set_surface = getattr(self.symmetry_head, "set_surface", None)
+            if set_surface is not None:
+                set_surface(model_points or {})
             for c, pts in (model_points or {}).items():
                 if not 0 <= int(c) < C:
                     continue

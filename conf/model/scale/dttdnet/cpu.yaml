@@ -31,3 +31,4 @@ head_norm: true            # standardise the heads' input per channel (a BatchNo
 copy_classifier: appearance  # the copy from a colour field fitted to the pixels (README)
 copy_fit_pose: gt          # the field is fitted where the pixels lie under the ground truth
 copy_points: 64            # points that vote for the copy (a marker's cap, a bottle's print)
+copy_points_eval: 128      # at test time every point votes (the vote's cost matters less there)
