@@ -73,6 +73,8 @@ VARIANTS: dict[str, list[str]] = {
         "model.copy_points_eval=0",
     ],
     "recipe-field_lr30": ["optim.lr_scale.AppearanceCopyClassifier=10"],
+    "recipe+crop64": ["data.crop_size=64"],
+    "recipe+rgb16": ["model.rgb_base_width=16"],
     "recipe": [],
 }
 
