@@ -116,13 +116,18 @@ class _CopyField(nn.Module):
         ``R^T (x - t)`` per point, ``(B, N, 3)`` metres."""
         return (points - t[:, None]) @ R
 
+    @staticmethod
+    def under_copies(local, copies) -> torch.Tensor:
+        """``local (B, N, 3)`` pose-frame points under each copy: ``S_k p + s_k``,
+        ``(B, K, N, 3)`` metres."""
+        S_R, S_t = copies[..., :3, :3], copies[..., :3, 3]  # (B, K, 3, 3), (B, K, 3)
+        return torch.einsum("bkij,bnj->bkni", S_R, local) + S_t[:, :, None]
+
     @classmethod
     def object_coordinates(cls, points, R, t, copies) -> torch.Tensor:
         """``points (B, N, 3)`` camera frame under each copy ``S_k`` of ``(R, t)``:
         ``S_k R^T (x - t) + s_k``, ``(B, K, N, 3)`` metres."""
-        local = cls.local_coordinates(points, R, t)  # (B, N, 3)
-        S_R, S_t = copies[..., :3, :3], copies[..., :3, 3]  # (B, K, 3, 3), (B, K, 3)
-        return torch.einsum("bkij,bnj->bkni", S_R, local) + S_t[:, :, None]
+        return cls.under_copies(cls.local_coordinates(points, R, t), copies)
 
 
 class TextureCopyClassifier(_CopyField):
@@ -305,7 +310,7 @@ class AppearanceCopyClassifier(_CopyField):
         local = self.local_coordinates(points, R, t)  # (B, N, 3)
         w = self.inlier_weights(local, obj_id)[:, None, :, None]  # (B, 1, N, 1)
         if valid is None or torch.compiler.is_exporting():
-            at = self.object_coordinates(points, R, t, copies)  # (B, K, N, 3)
+            at = self.under_copies(local, copies)  # (B, K, N, 3)
             pred = self.colour_at(at.reshape(B, K * N, 3), obj_id).view(B, K, N, 3)
             err = pred - colours[:, None]
         else:
