@@ -6,7 +6,7 @@ defaults:
   - _self_                  # this file's values are the base; the groups below override them
   - paths: default
   - hydra: default
-  - data: synthetic_tabletop  # synthetic tabletop scenes | synthetic (broader mix) | dttd_mobile | ycb_video
+  - data: synthetic_tabletop_noise_mix  # the paper's setting | synthetic_tabletop | synthetic_tabletop_dttd | synthetic | dttd_mobile | ycb_video
   - cdl: cad                # before model: a model without a decoder selects cdl=none
   - model: m8p4
   - trainer: cpu
@@ -47,6 +47,7 @@ optim:
   refine_margin: 0.013      # metres, mean validation ADD(S): a refiner starts training below it
   cosine_over: steps        # steps | budget: also end the cosine when trainer.max_time runs out
   lr_scale: {}              # {submodule path or class name: factor}: that part at factor x the curve
+  fused: false              # AdamW's fused kernel (all parameters in one pass) instead of its loop
 
 extras:
   print_config: true

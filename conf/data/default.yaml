@@ -11,6 +11,7 @@ train_split: null          # null = the source's default split files
 val_split: null            # null where the source has no val list: val_size test frames
 test_split: null
 val_size: 100              # only used where a source has no val list
+val_frames: null           # validate on this many frames of the val split (fixed-seed subset); null: all
 val_seed: 0
 batch_size: 16
 eval_batch_size: null      # null = batch_size
@@ -29,3 +30,6 @@ symmetric_classes: null    # null = the dataset's
 seed: 0
 drop_last: false
 progress: true
+extra_sets: {}             # {name: {synthetic: generator fields over this one's, train: bool}}:
+                           # more synthetic sets, validated and tested beside the main split
+split_label: null          # the main split's name in tables (null: "test")

@@ -24,6 +24,7 @@ data:
   # whose epochs ended in a partial batch (5 instances) crashed in oneDNN's convolution backward
   # (heap corruption, seen under gdb); with full batches only they did not.
   drop_last: true
+  val_frames: null          # every validation frame (once per epoch)
   synthetic:
     num_train_frames: 800
     num_val_frames: 60
@@ -37,6 +38,8 @@ trainer:
   max_epochs: 3
   max_time: "00:00:30:00"   # a safety net only: the test stage always runs after it
   log_every_n_steps: 10
+  val_check_interval: 1.0   # once per epoch (the main job validates by steps)
+  check_val_every_n_epoch: 1
 
 extras:
   print_config: false

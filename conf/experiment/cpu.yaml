@@ -23,13 +23,16 @@ data:
   # Decode every crop once into RAM (tens of MB here): the worker then only samples and
   # augments, and leaves the second core to training (same figures; training is deterministic).
   cache_crops: preload
+  # Validation runs every val_check_interval steps on both splits: 75 frames of each split's
+  # 150 (about 330 instances, a fixed subset) halve its cost; the test splits stay whole.
+  val_frames: 75
 
 loss:
   symmetry_target: canonical  # the regression target is one fixed copy (the symmetry head's)
   symmetry_weight: 0.01
 
 optim:
-  lr: 1.0e-3
+  lr: 2.0e-3                # measured against 1e-3 and 4e-3: docs/results/main_job.md
   min_lr: 1.0e-5
   warmup_epochs: 0.2
   # The DenseFusion-style decay (x0.3 on lr and w once validation ADD falls below the margin)
@@ -50,6 +53,7 @@ optim:
   # run's log says the scale was not applied.)
   lr_scale:
     AppearanceCopyClassifier: 30.0
+  fused: true               # AdamW in one pass over the parameters (benchmarks/bench_train_step.py)
 
 trainer:
   max_epochs: 16
@@ -60,3 +64,7 @@ trainer:
   # `trainer.precision=auto` picks bf16 there (the paper preset's widths gain from it).
   precision: 32-true
   log_every_n_steps: 20
+  # Validate (both splits) every this many steps, across epoch ends, so the learning curve
+  # shows when the model gets there, not only the epochs' ends.
+  val_check_interval: 200
+  check_val_every_n_epoch: null

@@ -283,3 +283,15 @@ def test_plot(tmp_path, per_object):
     fig.savefig(out)
     assert out.stat().st_size > 1000
     assert matplotlib.get_backend() == backend  # no global backend switch
+
+
+def test_without_mssd_the_other_figures_are_the_same_and_mssd_is_absent():
+    """``with_mssd=False`` (training's validation) leaves AR MSSD out, not at a wrong 0."""
+    model_points, batch, depth_add = make_eval()
+    full, light = new_metric(model_points), new_metric(model_points, with_mssd=False)
+    for metric in (full, light):
+        metric.update(**batch, depth_add=depth_add)
+    a, b = full.compute(), light.compute()
+    assert "mssd_ar" in a["all"] and "mssd_ar" not in b["all"]
+    assert "mssd_ar" not in b["per_object"]["box"] and "mssd_ar" not in b["mean_of_objects"]
+    assert {k: v for k, v in a["all"].items() if k != "mssd_ar"} == b["all"]

@@ -125,6 +125,20 @@ def test_resume_with_changed_optimiser_settings_warns(trained, tmp_path):
         check_resume_config(good, read_checkpoint(good), compose_train((), tmp_path / "s", data))
 
 
+def test_resume_with_other_optimiser_groups_is_refused(fault_case, trained, tmp_path):
+    """A checkpoint with one optimiser group, a config that makes two (optim.lr_scale)."""
+    good, data = trained
+    cfg = compose_train(
+        (f"ckpt_path={good}", "+optim.lr_scale.AppearanceCopyClassifier=30"), tmp_path / "r", data
+    )
+    with fault_case.expect_error(
+        "resume with optim.lr_scale other than the checkpoint's",
+        CheckpointError,
+        mentions=[good, "parameter groups", "optim.lr_scale={}", "start a new run"],
+    ):
+        train(cfg)
+
+
 def test_failed_write_keeps_previous_checkpoint(fault_case, tmp_path, monkeypatch):
     target = tmp_path / "checkpoints" / "last.ckpt"
     io = AtomicCheckpointIO()

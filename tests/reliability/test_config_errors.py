@@ -89,6 +89,28 @@ def test_validation_errors_before_any_work(fault_case, tmp_path, no_work, case, 
     assert not (tmp_path / "run").exists() and not (tmp_path / "data").exists()
 
 
+# Values out of range in the data config: refused when the DataModule is built, before any
+# frame is generated.
+DATA_VALUE_ERRORS = [
+    ("noise strength below 0", "data.synthetic.lidar.strength=-1",
+     ["data.synthetic", "strength", "-1"]),
+    ("training noise range reversed", "+data.synthetic.train_strength_range=[2,1]",
+     ["data.synthetic", "train_strength_range", "[2, 1]"]),
+    ("no validation frames", "data.val_frames=0", ["data.val_frames", "0"]),
+    ("extra set without a generator config", "+data.extra_sets.low.trian=true",
+     ["data.extra_sets.low", "synthetic"]),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("case", "override", "mentions"), DATA_VALUE_ERRORS, ids=lambda v: str(v))
+def test_data_values_refused_before_any_data(fault_case, tmp_path, case, override, mentions):
+    cfg = _compose([override], tmp_path)
+    # Hydra's instantiate wraps the DataModule's ValueError, keeping its message.
+    with fault_case.expect_error(f"config: {case} ({override})", Exception, mentions=mentions):
+        lit_run.train(cfg)
+    assert not (tmp_path / "data").exists(), "data was generated before refusing the config"
+
+
 def _cli(script: str, *overrides: str, tmp_path: Path, timeout: float = 120):
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "OMP_NUM_THREADS": "1"}
     env.pop("HYDRA_FULL_ERROR", None)  # what a user sees: Hydra's short error, not a traceback

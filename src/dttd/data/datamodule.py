@@ -20,13 +20,14 @@ import logging
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import lightning as L
 import numpy as np
 import torch
 import torch.distributed as dist
 from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
-from torch.utils.data import DataLoader, Dataset, Subset
+from torch.utils.data import ConcatDataset, DataLoader, Dataset, Subset
 
 from dttd.data.checks import DatasetError
 from dttd.data.instances import DatasetOptions, InstanceDataset
@@ -77,6 +78,8 @@ class DTTDDataModule(L.LightningDataModule):
             ``None`` = the source's default (:data:`dttd.data.sources.SOURCES`). A ``val_split`` of
             ``None`` where the source has no validation list = ``val_size`` test frames.
         val_size: number of test frames in that validation subset.
+        val_frames: validate on this many frames of the validation split (a fixed-seed subset,
+            ``val_seed``; every set alike); ``None``: all of them.
         val_seed: seed of that subset.
         batch_size: training batch size; ``eval_batch_size`` (default: the same) for val/test.
         num_workers, pin_memory, persistent_workers: DataLoader options
@@ -90,6 +93,14 @@ class DTTDDataModule(L.LightningDataModule):
         symmetric_classes: override of the dataset's symmetric classes (indices or names).
         drop_last: drop the last incomplete training batch.
         progress: progress bars for generation, indexing, preloading.
+        extra_sets: more synthetic datasets beside this one, ``{name: {"synthetic": generator
+            fields, "train": bool}}``, each this dataset's generator config with the set's
+            fields merged over it (so a preset's sizes apply to every set); each is generated
+            on first use, validated and tested
+            beside the main split (logged as ``val_<name>/*``, ``test_<name>/*``), and with
+            ``train: true`` its training split joins the training set. ``source=synthetic``
+            only; the objects must be the main dataset's.
+        split_label: what the main split is called in tables (e.g. ``dttd_level``).
     """
 
     def __init__(
@@ -104,6 +115,7 @@ class DTTDDataModule(L.LightningDataModule):
         val_split: str | None = None,
         test_split: str | None = None,
         val_size: int = 100,
+        val_frames: int | None = None,
         val_seed: int = 0,
         batch_size: int = 16,
         eval_batch_size: int | None = None,
@@ -122,6 +134,8 @@ class DTTDDataModule(L.LightningDataModule):
         seed: int = 0,
         drop_last: bool = False,
         progress: bool = True,
+        extra_sets: Mapping[str, Mapping[str, Any]] | None = None,
+        split_label: str | None = None,
     ) -> None:
         super().__init__()
         spec = get_source(source)
@@ -129,6 +143,13 @@ class DTTDDataModule(L.LightningDataModule):
         self.synthetic_config = dict(_to_container(synthetic) or {})
         if not spec.generated and self.synthetic_config:
             raise ValueError(f"data.synthetic is only used with source='synthetic', not {source!r}")
+        if spec.generated:  # every generator field checked now, before any data is generated
+            from dttd.data.synthetic import SyntheticConfig
+
+            try:
+                SyntheticConfig.from_dict(self.synthetic_config)
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"data.synthetic: {err}") from err
         if mask_source not in ("gt", "posecnn"):
             raise ValueError(f"data.mask_source must be 'gt' or 'posecnn', got {mask_source!r}")
         if mask_source == "posecnn" and "mask_source" not in spec.options:
@@ -157,6 +178,11 @@ class DTTDDataModule(L.LightningDataModule):
         }
         self.generator_workers = int(generator_workers)
         self.val_size = int(val_size)
+        if val_frames is not None and (isinstance(val_frames, bool) or int(val_frames) < 1):
+            raise ValueError(
+                f"data.val_frames must be a frame count >= 1 or null, got {val_frames!r}"
+            )
+        self.val_frames = None if val_frames is None else int(val_frames)
         self.val_seed = int(val_seed)
         self.batch_size = int(batch_size)
         self.eval_batch_size = int(eval_batch_size or batch_size)
@@ -178,10 +204,61 @@ class DTTDDataModule(L.LightningDataModule):
             progress=bool(progress),
             symmetric_classes=None if symmetric_classes is None else tuple(symmetric_classes),
         )
-        self.train_dataset: InstanceDataset | None = None
+        self.split_label = str(split_label) if split_label else "test"
+        self.extra_sets = self._build_extra_sets(
+            _to_container(extra_sets) or {},
+            dict(
+                data_dir=data_dir, generator_workers=generator_workers, val_size=val_size,
+                val_frames=val_frames, val_seed=val_seed, batch_size=batch_size, eval_batch_size=eval_batch_size,
+                num_workers=num_workers, pin_memory=pin_memory,
+                persistent_workers=persistent_workers, num_points=num_points,
+                crop_size=crop_size, num_model_points=num_model_points,
+                min_valid_pixels=min_valid_pixels, augment=augment, cache_crops=cache_crops,
+                index_cache=index_cache, symmetric_classes=symmetric_classes, seed=seed,
+                drop_last=drop_last, progress=progress,
+            ),
+        )  # fmt: skip
+        self.train_dataset: Dataset | None = None  # an InstanceDataset, or a ConcatDataset of them
         self.val_dataset: Dataset | None = None  # an InstanceDataset or a Subset of one
         self.test_dataset: InstanceDataset | None = None
         self._reference: InstanceDataset | None = None
+
+    def _build_extra_sets(
+        self, sets: Mapping[str, Any], options: dict[str, Any]
+    ) -> dict[str, tuple[DTTDDataModule, bool]]:
+        """``{name: (its DataModule, joins training)}`` from the ``extra_sets`` config."""
+        if sets and not self.spec.generated:
+            raise ValueError(f"data.extra_sets needs source=synthetic, not {self.source!r}")
+        built: dict[str, tuple[DTTDDataModule, bool]] = {}
+        for name, spec in sets.items():
+            where = f"data.extra_sets.{name}"
+            if not str(name).isidentifier():
+                raise ValueError(f"{where}: a set's name must be a plain identifier, got {name!r}")
+            if not isinstance(spec, Mapping) or "synthetic" not in spec:
+                raise ValueError(f"{where}: needs a 'synthetic' generator config, got {spec!r}")
+            unknown = sorted(set(spec) - {"synthetic", "train"})
+            if unknown:
+                raise ValueError(f"{where}: unknown keys {unknown}; valid keys: synthetic, train")
+            train = spec.get("train", False)
+            if not isinstance(train, bool):
+                raise ValueError(f"{where}.train must be true or false, got {train!r}")
+            try:
+                synthetic = _merged(self.synthetic_config, _to_container(spec["synthetic"]) or {})
+                dm = DTTDDataModule("synthetic", synthetic=synthetic, **options)
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"{where}: {err}") from err
+            built[str(name)] = (dm, train)
+        return built
+
+    @property
+    def eval_set_names(self) -> list[str | None]:
+        """The evaluation sets in dataloader order: ``None`` (the main split), then the extra
+        sets' names."""
+        return [None, *self.extra_sets]
+
+    def eval_set_label(self, name: str | None) -> str:
+        """A set's name in tables: ``split_label`` for the main split."""
+        return self.split_label if name is None else name
 
     # -- synthetic generation -------------------------------------------------------------------
 
@@ -192,7 +269,8 @@ class DTTDDataModule(L.LightningDataModule):
         return synthetic_dataset_dir(self.data_dir, self.synthetic_config)
 
     def prepare_data(self) -> None:
-        """Generate the synthetic dataset when it is not complete yet (rank 0 only)."""
+        """Generate the synthetic dataset (and the extra sets) when not complete yet (rank 0)."""
+        self._prepare_extra_sets()
         if not self.spec.generated:
             return
         root = self.synthetic_root()
@@ -210,6 +288,11 @@ class DTTDDataModule(L.LightningDataModule):
         cfg = SyntheticConfig.from_dict(self.synthetic_config)
         log.info("generating synthetic dataset into %s", root)
         generate_dataset(root, cfg, workers=self.generator_workers, progress=self.progress)
+
+    def _prepare_extra_sets(self) -> None:
+        for name, (dm, _) in self.extra_sets.items():
+            log.info("extra set %s", name)
+            dm.prepare_data()
 
     # -- datasets -----------------------------------------------------------------------------
 
@@ -248,7 +331,13 @@ class DTTDDataModule(L.LightningDataModule):
         if want_val and self.val_dataset is None:
             val_split = self.splits["val"]
             if val_split is not None:
-                self.val_dataset = self._make(val_split, augment=False)
+                full_val = self._make(val_split, augment=False)
+                self._reference = self._reference or full_val
+                self.val_dataset = (
+                    full_val
+                    if self.val_frames is None
+                    else frame_subset(full_val, self.val_frames, self.val_seed)
+                )
             else:
                 if self.test_dataset is not None and self.mask_source == "gt":
                     full = self.test_dataset  # reused
@@ -261,6 +350,30 @@ class DTTDDataModule(L.LightningDataModule):
                 self._split_file("test"), augment=False, mask_source=self.mask_source
             )
         self._reference = self._reference or self.test_dataset or _base(self.val_dataset)
+        self._setup_extra_sets(stage, want_train)
+
+    def _setup_extra_sets(self, stage: str | None, want_train: bool) -> None:
+        """Set up the extra sets; their classes must be this dataset's; the training ones join
+        the training set."""
+        if not self.extra_sets:
+            return
+        mine = self.class_names
+        joined: list[Dataset] = []
+        for name, (dm, train) in self.extra_sets.items():
+            dm.setup(stage if (train or stage not in (None, "fit")) else "validate")
+            if dm.class_names != mine:
+                raise DatasetError(
+                    f"data.extra_sets.{name} ({dm.synthetic_root()}): its objects "
+                    f"{dm.class_names} are not the main dataset's {mine}"
+                )
+            if train and want_train and dm.train_dataset is not None:
+                joined.append(dm.train_dataset)
+        if (
+            joined
+            and self.train_dataset is not None
+            and not isinstance(self.train_dataset, ConcatDataset)
+        ):
+            self.train_dataset = ConcatDataset([self.train_dataset, *joined])
 
     def _check_splits(self, train: bool, val: bool, test: bool) -> None:
         """Every split file the stage needs must exist before any dataset is indexed."""
@@ -340,11 +453,33 @@ class DTTDDataModule(L.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         return self._loader(self.train_dataset, train=True)
 
-    def val_dataloader(self) -> DataLoader:
-        return self._loader(self.val_dataset, train=False)
+    def _eval_loaders(self, attribute: str) -> DataLoader | list[DataLoader]:
+        """The main split's loader of ``attribute`` (``val_dataset`` / ``test_dataset``), then each
+        extra set's: a list when there are extra sets (one dataloader index each)."""
+        main = self._loader(getattr(self, attribute), train=False)
+        if not self.extra_sets:
+            return main
+        extras = [
+            dm._loader(getattr(dm, attribute), train=False) for dm, _ in self.extra_sets.values()
+        ]
+        return [main, *extras]
 
-    def test_dataloader(self) -> DataLoader:
-        return self._loader(self.test_dataset, train=False)
+    def val_dataloader(self) -> DataLoader | list[DataLoader]:
+        return self._eval_loaders("val_dataset")
+
+    def test_dataloader(self) -> DataLoader | list[DataLoader]:
+        return self._eval_loaders("test_dataset")
+
+
+def _merged(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``over`` merged into it, nested mappings key by key."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 def _base(dataset: Dataset | None) -> InstanceDataset | None:

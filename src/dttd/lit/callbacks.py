@@ -226,9 +226,13 @@ class LearningCurve(pl.Callback):
     rows are in this callback's ``state_dict``, so a resumed run continues the curve where the
     checkpoint left it (the time of the interruption is not counted).
 
+    With extra evaluation sets (``data.extra_sets``) each set's figures get columns of their
+    own (``val_<name>/add_auc``, ...), so both splits read against the same minutes.
+
     Args:
         dirpath: where the two files go (the run's output directory).
-        keys: the logged validation metrics to record (missing ones are left empty).
+        keys: the logged validation metrics of the main split to record (missing ones are left
+            empty).
     """
 
     KEYS = (
@@ -245,6 +249,7 @@ class LearningCurve(pl.Callback):
         self.dirpath = Path(dirpath)
         self.keys = tuple(keys)
         self.rows: list[dict[str, float]] = []
+        self.main_label = "main split"
         self._start = time.perf_counter()
         self._offset = 0.0
 
@@ -261,6 +266,13 @@ class LearningCurve(pl.Callback):
     def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         self._start = time.perf_counter()
         self._offset = float(self.rows[-1]["minutes"]) if self.rows else 0.0
+        datamodule = getattr(trainer, "datamodule", None)
+        label = getattr(datamodule, "eval_set_label", None)
+        self.main_label = str(label(None)) if callable(label) else "main split"
+        extras = [n for n in getattr(datamodule, "eval_set_names", [None]) if n]
+        main = [k for k in self.keys if k.startswith("val/")]
+        self.keys = (*self.keys, *(k.replace("val/", f"val_{n}/", 1) for n in extras for k in main
+                                   if k.replace("val/", f"val_{n}/", 1) not in self.keys))  # fmt: skip
 
     def on_validation_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         if trainer.sanity_checking or trainer.state.fn != "fit":
@@ -292,7 +304,7 @@ class LearningCurve(pl.Callback):
         try:
             from dttd.metrics.plot import plot_learning_curve
 
-            fig = plot_learning_curve(self.rows)
+            fig = plot_learning_curve(self.rows, self.main_label)
             png = self.dirpath / "learning_curve.png"
             with atomic_path(png) as tmp:
                 fig.savefig(tmp, dpi=110, bbox_inches="tight")

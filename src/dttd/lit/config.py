@@ -108,6 +108,8 @@ class OptimConfig:
     cosine_over: str = "steps"
     # {submodule path or class name: factor}: its parameters follow the curve times the factor.
     lr_scale: dict[str, float] = field(default_factory=dict)
+    # AdamW's fused kernel (one pass over all parameters) instead of its per-tensor loop.
+    fused: bool = False
 
 
 @dataclass
@@ -178,6 +180,12 @@ class EvalConfig(_RunConfig):
     test: Any = None
     test_ckpt: Any = None
     resume_in_place: Any = None
+
+
+@dataclass
+class RobustnessConfig(EvalConfig):
+    # LiDAR noise strengths of the test scenes (data.synthetic.lidar.strength), one evaluation each
+    strengths: list[float] = field(default_factory=lambda: [0.0, 0.25, 0.5, 1.0, 1.5, 2.0])
 
 
 def _schema_type(annotation: Any) -> Any:
@@ -256,6 +264,7 @@ def register_configs() -> None:
     register_model_schemas()
     cs.store(name="train_schema", node=TrainConfig)
     cs.store(name="eval_schema", node=EvalConfig)
+    cs.store(name="robustness_schema", node=RobustnessConfig)
     cs.store(group="cdl", name="cdl_schema", node=CDLConfig)
     cs.store(group="paths", name="paths_schema", node=PathsConfig)
     if not OmegaConf.has_resolver("project_root"):

@@ -117,6 +117,11 @@ def _set_rng_state(state: Mapping[str, Any]) -> None:
 OPTIONAL_LOSS_PARTS = ("coords", "symmetry", "appearance", "refine")
 
 
+def _stage_name(stage: str, eval_set: str | None) -> str:
+    """``val`` / ``test`` / ``baseline`` of the main split, ``<stage>_<set>`` of an extra set."""
+    return stage if eval_set is None else f"{stage}_{eval_set}"
+
+
 class DTTDLitModule(pl.LightningModule):
     """Trains and evaluates one pose network.
 
@@ -175,8 +180,11 @@ class DTTDLitModule(pl.LightningModule):
         self.val_loss = MeanMetric()
         # Kept in a plain dict so they stay out of state_dict (see the module docstring).
         self._metrics: dict[str, Any] = {}
-        self._test_frames: list[str] = []
-        self._test_poses: list[torch.Tensor] = []  # (B, 12): R row-major, t (m), per batch
+        self.eval_sets: list[str | None] = [None]  # the datamodule's (setup): None = main split
+        self.eval_set_labels: dict[str | None, str] = {None: "test"}
+        # Per evaluation set: frame ids, and (B, 12) rows per batch: R row-major, t (m).
+        self._test_frames: dict[str | None, list[str]] = {}
+        self._test_poses: dict[str | None, list[torch.Tensor]] = {}
         self.nonfinite = {**NONFINITE_DEFAULTS, **dict(nonfinite or {})}
         if self.nonfinite["action"] not in ("stop", "skip"):
             raise ValueError(f"nonfinite_loss.action must be stop or skip: {self.nonfinite}")
@@ -278,13 +286,21 @@ class DTTDLitModule(pl.LightningModule):
         self.register_buffer("shape_symmetry_valid", valid, persistent=False)
         # The metrics' points, and the symmetry head's distances between copies (configure_model).
         self._model_points = {int(k): torch.as_tensor(v) for k, v in dm.eval_model_points.items()}
-        for name in ("val", "test", "baseline"):
-            self._metrics[name] = PoseMetrics(
-                model_points=self._model_points,
-                symmetric_classes=symmetric,
-                class_names=self.class_names,
-                object_info=object_info,
-            )
+        # One set of metric objects per evaluation set (the main split, then the extra sets).
+        self.eval_sets = list(getattr(dm, "eval_set_names", [None]))
+        self.eval_set_labels = {
+            name: str(getattr(dm, "eval_set_label", lambda n: n or "test")(name))
+            for name in self.eval_sets
+        }
+        for set_name in self.eval_sets:
+            for stage in ("val", "test", "baseline"):
+                self._metrics[_stage_name(stage, set_name)] = PoseMetrics(
+                    model_points=self._model_points,
+                    symmetric_classes=symmetric,
+                    class_names=self.class_names,
+                    object_info=object_info,
+                    with_mssd=stage != "val",  # no decision reads it; a sizeable share of a pass
+                )
 
     def _metric(self, name: str):
         metric = self._metrics[name]
@@ -454,25 +470,33 @@ class DTTDLitModule(pl.LightningModule):
             valid=batch.get("valid"),
         )
 
-    def validation_step(self, batch: Mapping[str, Any], batch_idx: int) -> None:
+    def _eval_set(self, dataloader_idx: int) -> str | None:
+        return self.eval_sets[dataloader_idx] if dataloader_idx < len(self.eval_sets) else None
+
+    def validation_step(
+        self, batch: Mapping[str, Any], batch_idx: int, dataloader_idx: int = 0
+    ) -> None:
+        set_name = self._eval_set(dataloader_idx)
         out = self(batch)
         valid = batch.get("valid")
-        if valid is None or bool(valid.all()):
+        if set_name is None and (valid is None or bool(valid.all())):
             self.val_loss.update(self._loss(out, batch)["loss"].float(), len(batch["obj_id"]))
         assert self.net is not None
         R, t, _ = cast(Any, self.net).select_pose(out)  # the contract's (dttd.models.contract)
-        self._update_pose_metric("val", R, t, batch)
+        self._update_pose_metric(_stage_name("val", set_name), R, t, batch)
 
-    def test_step(self, batch: Mapping[str, Any], batch_idx: int) -> None:
+    def test_step(self, batch: Mapping[str, Any], batch_idx: int, dataloader_idx: int = 0) -> None:
+        set_name = self._eval_set(dataloader_idx)
         out = self(batch)
         assert self.net is not None
         R, t, _ = cast(Any, self.net).select_pose(out)  # the contract's (dttd.models.contract)
-        self._update_pose_metric("test", R, t, batch)
-        self._test_poses.append(torch.cat([R.reshape(-1, 9), t], 1).detach().float().cpu())
+        self._update_pose_metric(_stage_name("test", set_name), R, t, batch)
+        poses = torch.cat([R.reshape(-1, 9), t], 1).detach().float().cpu()
+        self._test_poses.setdefault(set_name, []).append(poses)
         if self.hparams["baseline"]:
             R0, t0 = centroid_baseline(batch["points"])
-            self._update_pose_metric("baseline", R0, t0, batch)
-        self._test_frames.extend(str(f) for f in batch["frame"])
+            self._update_pose_metric(_stage_name("baseline", set_name), R0, t0, batch)
+        self._test_frames.setdefault(set_name, []).extend(str(f) for f in batch["frame"])
 
     # ---------------------------------------------------------------- epoch ends
     def _log_pooled(self, prefix: str, pooled: Mapping[str, Any], prog: tuple[str, ...] = ()):
@@ -482,38 +506,65 @@ class DTTDLitModule(pl.LightningModule):
                 self.log(f"{prefix}/{key}", float(pooled[key]), prog_bar=key in prog)
 
     def on_validation_epoch_end(self) -> None:
-        metric = self._metric("val")
-        results = metric.compute()
-        add_s = metric.per_instance()["add_s"].float()
-        finite = add_s[torch.isfinite(add_s)]
-        mean_add = float(finite.mean()) if finite.numel() else math.inf
-        metric.reset()
-        self._log_pooled("val", results["all"], prog=("add_auc",))
-        self.log("val/add_mean", mean_add, prog_bar=True)
+        for set_name in self.eval_sets:
+            stage = _stage_name("val", set_name)
+            metric = self._metric(stage)
+            if not metric.update_called:  # e.g. a sanity check that ran the first loader only
+                continue
+            results = metric.compute()
+            add_s = metric.per_instance()["add_s"].float()
+            finite = add_s[torch.isfinite(add_s)]
+            mean_add = float(finite.mean()) if finite.numel() else math.inf
+            metric.reset()
+            self._log_pooled(stage, results["all"], prog=("add_auc",) if set_name is None else ())
+            self.log(f"{stage}/add_mean", mean_add, prog_bar=set_name is None)
         if self.val_loss.update_called:
             self.log("val/loss", self.val_loss.compute())
         self.val_loss.reset()
 
     def on_test_epoch_start(self) -> None:
-        self._test_frames, self._test_poses = [], []
-        for name in ("test", "baseline"):
-            self._metric(name).reset()
+        self._test_frames, self._test_poses = {}, {}
+        for set_name in self.eval_sets:
+            for stage in ("test", "baseline"):
+                self._metric(_stage_name(stage, set_name)).reset()
 
     def on_test_epoch_end(self) -> None:
-        metric = self._metric("test")
+        summaries: dict[str, Any] = {}
+        for set_name in self.eval_sets:
+            metric = self._metric(_stage_name("test", set_name))
+            if not metric.update_called:
+                continue
+            summaries[self.eval_set_labels.get(set_name, str(set_name))] = self._end_test_set(
+                set_name, metric
+            )
+        main = next(iter(summaries.values()), None)
+        self.test_summary = dict(main) if main is not None else None
+        if self.test_summary is not None and len(summaries) > 1:
+            self.test_summary["sets"] = summaries
+
+    def _end_test_set(self, set_name: str | None, metric) -> dict[str, Any]:
+        """Pool, log and write one evaluation set's test results; its summary."""
+        stage = _stage_name("test", set_name)
         results = metric.compute()
         per_instance = metric.per_instance()
-        baseline = self._metric("baseline").compute() if self.hparams["baseline"] else None
-        frames = self._gather(self._test_frames)
-        poses = self._gather(self._test_poses)  # (B, 12) per batch, every rank's
-        self._log_pooled("test", results["all"])
+        baseline = None
+        if self.hparams["baseline"]:
+            baseline = self._metric(_stage_name("baseline", set_name)).compute()
+        frames = self._gather(self._test_frames.get(set_name, []))
+        poses = self._gather(self._test_poses.get(set_name, []))  # (B, 12) per batch, all ranks
+        self._log_pooled(stage, results["all"])
         if baseline is not None:
-            self._log_pooled("test_baseline", baseline["all"])
-        self.test_summary = {"results": to_builtin(results)}
+            self._log_pooled(f"{stage}_baseline" if set_name else "test_baseline", baseline["all"])
+        summary: dict[str, Any] = {"results": to_builtin(results)}
         if baseline is not None:
-            self.test_summary["baseline"] = to_builtin(baseline)
+            summary["baseline"] = to_builtin(baseline)
         if self.trainer.is_global_zero:
-            self._write_test_outputs(metric, results, per_instance, frames, baseline, poses)
+            out_dir = Path(self.output_dir or self.trainer.default_root_dir) / stage
+            summary["paths"] = self._write_test_outputs(
+                out_dir, metric, results, per_instance, frames, baseline, poses,
+                {"eval_set": self.eval_set_labels.get(set_name, str(set_name))},
+            )  # fmt: skip
+        return summary
 
     def _gather(self, items: list) -> list:
         """This rank's ``items`` (frame ids, pose rows) -> every rank's, in rank order."""
@@ -524,14 +575,15 @@ class DTTDLitModule(pl.LightningModule):
         # Rank order, as PoseMetrics' cat states; all_gather_object has filled every slot.
         return [f for part in cast("list[list]", gathered) for f in part]
 
-    def _write_test_outputs(self, metric, results, per_instance, frames, baseline, poses) -> None:
-        out_dir = Path(self.output_dir or self.trainer.default_root_dir) / "test"
+    def _write_test_outputs(
+        self, out_dir: Path, metric, results, per_instance, frames, baseline, poses, extra_info
+    ) -> dict[str, str]:
         try:
             figure = metric.plot()[0]
         except Exception as err:  # a plot must never lose the tables
             self.print(f"accuracy-threshold plot failed: {err}")
             figure = None
-        assert self.net is not None and self.test_summary is not None
+        assert self.net is not None
         run_info = {
             "preset": self.hparams["preset"],
             "net": dict(self.hparams["net"]),
@@ -539,6 +591,7 @@ class DTTDLitModule(pl.LightningModule):
             "num_parameters": sum(p.numel() for p in self.net.parameters()),
             "world_size": self.trainer.world_size,
             **self.run_info,
+            **extra_info,
         }
         if len(frames) != len(per_instance["obj_id"]):
             frames = None  # cannot pair frame ids with results (should not happen)
@@ -556,14 +609,16 @@ class DTTDLitModule(pl.LightningModule):
             run_info=run_info,
             figure=figure,
         )
-        self.test_summary["paths"] = {k: str(v) for k, v in paths.items()}
-        self._log_media(results, paths)
+        self._log_media(results, paths, key=out_dir.name)
         if figure is not None:
             import matplotlib.pyplot as plt
 
             plt.close(figure)
+        return {k: str(v) for k, v in paths.items()}
 
-    def _log_media(self, results: Mapping[str, Any], paths: Mapping[str, Path]) -> None:
+    def _log_media(
+        self, results: Mapping[str, Any], paths: Mapping[str, Path], key: str = "test"
+    ) -> None:
         """The per-object table and the accuracy curve to W&B (the rows just written)."""
         from lightning.pytorch.loggers import WandbLogger
 
@@ -573,10 +628,10 @@ class DTTDLitModule(pl.LightningModule):
                 continue
             columns = list(rows[0].keys()) if rows else []
             logger.log_table(
-                key="test/per_object", columns=columns, data=[list(r.values()) for r in rows]
+                key=f"{key}/per_object", columns=columns, data=[list(r.values()) for r in rows]
             )
             if "accuracy_curve" in paths:
-                logger.log_image(key="test/accuracy_curve", images=[str(paths["accuracy_curve"])])
+                logger.log_image(key=f"{key}/accuracy_curve", images=[str(paths["accuracy_curve"])])
 
     # ---------------------------------------------------------------- optimisation
     def configure_optimizers(self):
@@ -592,6 +647,7 @@ class DTTDLitModule(pl.LightningModule):
             lr=float(o["lr"]),
             weight_decay=float(o["weight_decay"]),
             betas=tuple(float(b) for b in o["betas"]),
+            fused=bool(o.get("fused", False)),
         )
         total = self.trainer.estimated_stepping_batches
         if not math.isfinite(total):

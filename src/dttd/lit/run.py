@@ -89,6 +89,17 @@ def check_resume_config(
             f"configures {model_label(asked['net'])} (differs in {net_diff}): resume with the "
             "checkpoint's own model config"
         )
+    old_scale = dict((trained.get("optim") or {}).get("lr_scale") or {})
+    new_scale = dict((asked.get("optim") or {}).get("lr_scale") or {})
+    if sorted(old_scale) != sorted(new_scale):
+        groups = [len(s.get("param_groups", [])) for s in checkpoint.get("optimizer_states", [])]
+        raise CheckpointError(
+            f"{path}: the checkpoint's optimiser was built with optim.lr_scale={old_scale} "
+            f"({groups[0] if groups else '?'} parameter groups), this run asks for "
+            f"optim.lr_scale={new_scale}, which groups the parameters differently, so its "
+            f"optimiser state cannot be resumed. Resume with optim.lr_scale="
+            f"{_override_value(old_scale)}, or start a new run"
+        )
     changed: dict[str, str] = {}
     for key in ("cdl", "loss", "optim", "preset"):
         if key in trained and trained[key] != asked.get(key):
@@ -98,6 +109,11 @@ def check_resume_config(
                 changed[f"{key}.{sub}" if sub else key] = f"{old!r} -> {new!r}"
     if changed:
         rank_zero_warn(f"{path}: resuming with changed settings (checkpoint -> now): {changed}")
+
+
+def _override_value(mapping: dict[str, Any]) -> str:
+    """A mapping as a Hydra command-line value: ``{a: 1.0}`` -> ``'{a:1.0}'``."""
+    return "'{" + ",".join(f"{k}:{v}" for k, v in mapping.items()) + "}'"
 
 
 def _diff(a: Any, b: Any) -> list[str]:
@@ -343,8 +359,11 @@ def merge_eval_config(cfg: DictConfig, run_cfg: DictConfig, overrides: Sequence[
     return merged
 
 
-def evaluate(cfg: DictConfig) -> dict[str, Any]:
-    """Test a checkpoint on the test split (and/or predict on unlabeled frames)."""
+def evaluate(cfg: DictConfig, overrides: Sequence[str] | None = None) -> dict[str, Any]:
+    """Test a checkpoint on the test split (and/or predict on unlabeled frames).
+
+    ``overrides``: what the user changed on the command line (default: this Hydra run's); a
+    ``data`` override takes the composed data config instead of the training run's."""
     ckpt_path = cfg.get("ckpt_path")
     if not ckpt_path or not Path(str(ckpt_path)).is_file():
         raise ConfigError(f"ckpt_path={ckpt_path!r}: give the checkpoint of a training run")
@@ -357,7 +376,9 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
             cfg.model = OmegaConf.create(full_model_config(hparams["net"]))
             cfg.data.num_points = hparams["net"]["num_points"]
     else:
-        cfg = merge_eval_config(cfg, run_cfg, _user_overrides())
+        cfg = merge_eval_config(
+            cfg, run_cfg, _user_overrides() if overrides is None else list(overrides)
+        )
         trained_net = full_model_config(hparams["net"])
         composed = full_model_config(_plain_dict(cfg.model))
         if composed != trained_net:

@@ -94,11 +94,12 @@ def plot_accuracy_curves(
     return fig, ax
 
 
-def plot_learning_curve(rows: Sequence[Mapping[str, float]]):
+def plot_learning_curve(rows: Sequence[Mapping[str, float]], main_label: str = "main split"):
     """Validation ADD / ADD-S AUC (left) and median rotation errors (right) against minutes.
 
     ``rows``: :class:`dttd.lit.callbacks.LearningCurve` rows (``minutes`` plus ``val/...``
-    keys; NaN or missing values are skipped). Returns the figure (Agg canvas).
+    keys, and ``val_<set>/...`` of extra evaluation sets, drawn dashed; NaN or missing values
+    are skipped); ``main_label``: the main split's name. Returns the figure (Agg canvas).
     """
     fig = Figure(figsize=(10, 3.8))
     FigureCanvasAgg(fig)
@@ -110,18 +111,58 @@ def plot_learning_curve(rows: Sequence[Mapping[str, float]]):
         if pts:
             ax.plot(*zip(*pts), style, label=label)
 
-    series(left, "val/add_auc", "ADD AUC", "o-")
+    extras = sorted({k.split("/")[0][4:] for r in rows for k in r if k.startswith("val_")})
+    series(left, "val/add_auc", "ADD AUC" + (f" ({main_label})" if extras else ""), "o-")
+    for name in extras:
+        series(left, f"val_{name}/add_auc", f"ADD AUC ({name})", "o--")
     series(left, "val/adds_auc", "ADD-S AUC", "s--")
     series(left, "val/add_lt_2cm", "ADD < 2 cm (%)", "^:")
     left.set(xlabel="training time (min)", ylabel="validation figure", ylim=(0, 100))
     series(right, "val/rot_err_median", "plain", "o-")
-    series(right, "val/rot_err_sym_median", "appearance-symmetry-aware", "s--")
+    label = "appearance-symmetry-aware" + (f" ({main_label})" if extras else "")
+    series(right, "val/rot_err_sym_median", label, "s-")
+    for name in extras:
+        series(right, f"val_{name}/rot_err_sym_median", f"appearance-aware ({name})", "s--")
     series(right, "val/rot_err_shape_median", "shape-symmetry-aware", "^:")
-    # 15 deg: the main job's target for the appearance-symmetry-aware median.
-    right.axhline(15.0, color="0.6", lw=0.8, ls="--", label="15 deg")
+    # 20 deg: the main job's target for the appearance-symmetry-aware median.
+    right.axhline(20.0, color="0.6", lw=0.8, ls="--", label="20 deg")
     right.set(xlabel="training time (min)", ylabel="median rotation error (deg)", ylim=(0, 135))
     for ax in (left, right):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle("validation against wall-clock training time")
+    return fig
+
+
+def plot_robustness_curve(rows: Sequence[Mapping[str, float]], title: str = ""):
+    """ADD AUC (left) and the appearance-symmetry-aware median rotation error (right) against
+    the mean depth-ADD (m) of the test scenes, the model beside the centroid + identity baseline.
+
+    ``rows``: :func:`dttd.lit.robustness.robustness_rows`. Returns the figure (Agg canvas).
+    """
+    fig = Figure(figsize=(10, 3.8))
+    FigureCanvasAgg(fig)
+    left, right = fig.subplots(1, 2)
+    order = sorted(rows, key=lambda r: float(r["depth_add_m"]))
+    x = [float(r["depth_add_m"]) for r in order]
+    for ax, key, ylabel in ((left, "add_auc", "ADD AUC"),
+                            (right, "rot_err_sym_median",
+                             "appearance-aware median rotation error (deg)")):  # fmt: skip
+        ax.plot(x, [float(r[f"model/{key}"]) for r in order], "o-", label="model")
+        ax.plot(x, [float(r[f"baseline/{key}"]) for r in order], "s--", color="0.5",
+                label="baseline: centroid + identity R")  # fmt: skip
+        for r in order:
+            ax.annotate(f"{float(r['strength']):g}", (float(r["depth_add_m"]),
+                        float(r[f"model/{key}"])), fontsize=7, xytext=(3, 3),
+                        textcoords="offset points")  # fmt: skip
+        ax.set(xlabel="mean depth-ADD of the test scenes (m)", ylabel=ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    left.set_ylim(0, 100)
+    right.set_ylim(0, 180)
+    # DTTD-Mobile's mean depth-ADD (the paper's Table 1).
+    for ax in (left, right):
+        ax.axvline(0.239, color="0.7", lw=0.8, ls=":")
+    fig.suptitle("robustness to depth noise (labels: noise strength; dotted: DTTD-Mobile)"
+                 + (f" - {title}" if title and title != "robustness" else ""))  # fmt: skip
     return fig

@@ -74,6 +74,9 @@ class PoseMetrics(Metric):
         strict: rates count ``d < threshold`` (True, the usual "< 2 cm") or ``d <= threshold``.
         max_threshold: upper end of the AUC, metres (0.1 in the YCB-Video protocol).
         adds_backend, chunk_size: passed to :func:`dttd.metrics.functional.adds`.
+        with_mssd: compute MSSD and report ``mssd_ar`` (False: neither, e.g. during training's
+            validation, where its maximum over every symmetric copy is a sizeable share of a
+            pass and no decision reads it).
 
     Distances are computed and stored in float64. Instances with ``valid=False`` (lost detections)
     or a non-finite predicted pose get infinite distances: they are failures, kept in every count.
@@ -98,9 +101,11 @@ class PoseMetrics(Metric):
         max_threshold: float = 0.1,
         adds_backend: str = "auto",
         chunk_size: int = DEFAULT_CHUNK_SIZE,
+        with_mssd: bool = True,
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
+        self.with_mssd = bool(with_mssd)
         if not model_points:
             raise ValueError("model_points is empty: give the eval point set of every class")
         self.class_indices = sorted(int(k) for k in model_points)
@@ -226,7 +231,10 @@ class PoseMetrics(Metric):
             distances["adds"][idx] = d_adds
             distances["add_s"][idx] = d_adds if k in self.symmetric_classes else d_add
             appearance, shape = self.symmetries(k, "appearance"), self.symmetries(k, "shape")
-            distances["mssd"][idx] = mssd(*args, appearance, chunk_size=self.chunk_size)
+            if self.with_mssd:
+                distances["mssd"][idx] = mssd(*args, appearance, chunk_size=self.chunk_size)
+            else:
+                distances["mssd"][idx] = math.nan
             distances["rot_err_sym"][idx] = rotation_error_sym_deg(
                 R_pred[idx], R_gt[idx], appearance
             )
@@ -260,7 +268,8 @@ class PoseMetrics(Metric):
                 block[f"{name}_lt_{_threshold_key(thr)}"] = rate(states[name], thr, self.strict)
         for name in POSE_ERRORS:
             block[f"{name}_median"] = median(states[name])
-        block["mssd_ar"] = mssd_recall(states["mssd"], states["diameter"])
+        if self.with_mssd:
+            block["mssd_ar"] = mssd_recall(states["mssd"], states["diameter"])
         block["count"] = int(states["obj_id"].numel())
         if with_depth:
             block["depth_add"] = _mean_sorted(states["depth_add"])

@@ -58,6 +58,30 @@ def _fmt(value: Any, decimals: int = 2, sign: str = "") -> str:
 
 
 @rank_zero_only
+def _figures_table(sets: Mapping[str, Mapping[str, Any]]) -> Table:
+    """One table: each evaluation set's model figures beside its baseline (``{label: summary}``;
+    a single set has the label ``""``)."""
+    single = list(sets) == [""]
+    title = "Test split" if single else "Test splits (" + ", ".join(sets) + ")"
+    table = Table(title=f"{title}, all objects pooled (AUC x100, rates in %, errors in deg and m)")
+    table.add_column("figure")
+    columns: list[tuple[dict, str]] = []
+    for label, summary in sets.items():
+        prefix = "" if single else f"{label}: "
+        columns.append((summary["results"]["all"], f"{prefix}model"))
+        baseline = (summary.get("baseline") or {}).get("all")
+        if baseline:
+            columns.append((baseline, f"{prefix}baseline" if not single else
+                            "baseline: centroid + identity R"))  # fmt: skip
+    for _, name in columns:
+        table.add_column(name, justify="right")
+    for key in _SUMMARY_KEYS:
+        spec = metric(key)
+        table.add_row(spec.label, *(_fmt(values.get(key), spec.decimals) for values, _ in columns))
+    table.add_row("instances", *(str(values.get("count", "-")) for values, _ in columns))
+    return table
+
+
 def print_summary(
     *,
     output_dir: str | Path,
@@ -67,32 +91,18 @@ def print_summary(
 ) -> None:
     """The end-of-run summary: figures (model beside baseline) and where every output is."""
     console = rich.get_console()
-    if test_summary is not None:
-        model = test_summary["results"]["all"]
-        baseline = test_summary.get("baseline", {}).get("all") if test_summary else None
-        table = Table(
-            title="Test split, all objects pooled (AUC x100, rates in %, errors in deg and m)"
-        )
-        table.add_column("figure")
-        table.add_column("model", justify="right")
-        if baseline:
-            table.add_column("baseline: centroid + identity R", justify="right")
-            table.add_column("difference", justify="right")
-        for key in _SUMMARY_KEYS:
-            spec = metric(key)
-            row = [spec.label, _fmt(model.get(key), spec.decimals)]
-            if baseline:
-                b = baseline.get(key)
-                diff = None if model.get(key) is None or b is None else model[key] - b
-                row += [_fmt(b, spec.decimals), _fmt(diff, spec.decimals, "+")]
-            table.add_row(*row)
-        table.add_row("instances", str(model.get("count", "-")), *([""] * (2 if baseline else 0)))
-        console.print(table)
+    sets = dict(test_summary.get("sets") or {}) if test_summary is not None else {}
+    if test_summary is not None and not sets:
+        sets = {"": test_summary}
+    if sets:
+        console.print(_figures_table(sets))
     lines = [f"outputs      {output_dir}"]
     lines += [f"{name:<12} {path}" for name, path in checkpoints.items() if path]
-    if test_summary is not None and "paths" in test_summary:
-        paths = test_summary["paths"]
-        lines.append(f"{'tables':<12} {Path(paths['per_object_md']).parent}/")
-        lines.append(f"{'metrics':<12} {paths['metrics']}")
+    for label, summary in sets.items():
+        if "paths" in summary:
+            paths = summary["paths"]
+            suffix = f" ({label})" if label else ""
+            lines.append(f"{'tables':<12} {Path(paths['per_object_md']).parent}/{suffix}")
+            lines.append(f"{'metrics':<12} {paths['metrics']}{suffix}")
     lines += [f"{name:<12} {path}" for name, path in extra_paths]
     console.print("\n".join(lines))

@@ -57,6 +57,7 @@ __all__ = [
     "dataset_is_complete",
     "frame_id",
     "frame_ids",
+    "frame_noise",
     "generate_dataset",
     "generate_frame",
 ]
@@ -98,6 +99,10 @@ class SyntheticConfig:
     # 0, so label and meta always agree; 0 lists every object with at least one pixel.
     min_visible_fraction: float = 0.0
     lidar: LidarNoiseConfig = field(default_factory=LidarNoiseConfig)
+    # Training frames draw their noise strength uniformly from this (min, max) range, one per
+    # frame (null: every frame at lidar.strength); validation and test keep lidar.strength, so
+    # a model trained on a mix of noise levels is scored at one known level.
+    train_strength_range: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         per_frame = tuple(int(x) for x in self.objects_per_frame)
@@ -112,6 +117,10 @@ class SyntheticConfig:
         for name in ("camera_elevation_deg", "camera_distance_m", "table_back_margin_m"):
             if getattr(self, name) is not None:  # only the margin may be null
                 setattr(self, name, check_range(getattr(self, name), f"SyntheticConfig.{name}"))
+        if self.train_strength_range is not None:
+            self.train_strength_range = check_range(
+                self.train_strength_range, "SyntheticConfig.train_strength_range"
+            )
         self.table_layout()  # the remaining checks (elevation <= 90 deg, the probability)
         unknown = sorted(set(self.object_ids) - set(OBJECTS))
         if unknown or not self.object_ids:
@@ -165,6 +174,7 @@ _LATER_FIELDS = (
     "camera_distance_m",
     "table_back_margin_m",
     "marker_standing_probability",
+    "train_strength_range",
 )
 _LATER_LIDAR_FIELDS = ("hole_specular_prob",)
 
@@ -191,6 +201,19 @@ def frame_ids(cfg: SyntheticConfig, split: str) -> list[str]:
     return [frame_id(split, i) for i in range(cfg.num_frames(split))]
 
 
+def frame_noise(cfg: SyntheticConfig, split: str, index: int) -> LidarNoiseConfig:
+    """The noise settings of one frame: ``cfg.lidar``, with a strength of its own for a training
+    frame when ``cfg.train_strength_range`` is set (drawn from a generator of its own, so the
+    scene is the one a fixed strength would render)."""
+    if split != "train" or cfg.train_strength_range is None:
+        return cfg.lidar
+    lo, hi = cfg.train_strength_range
+    strength = float(
+        np.random.default_rng([cfg.seed, SPLITS.index(split), index, 1]).uniform(lo, hi)
+    )
+    return dataclasses.replace(cfg.lidar, strength=strength)
+
+
 def generate_frame(root: str | os.PathLike, cfg: SyntheticConfig, split: str, index: int) -> int:
     """Render, degrade and write one frame; returns the number of objects listed in its meta."""
     rng = np.random.default_rng([cfg.seed, SPLITS.index(split), index])
@@ -201,7 +224,7 @@ def generate_frame(root: str | os.PathLike, cfg: SyntheticConfig, split: str, in
                          cfg.table_layout())  # fmt: skip
     r = render_scene(scene, K, size, rng, cfg.image_noise_std, cfg.blur_probability,
                      cfg.texture_style)  # fmt: skip
-    noisy = apply_lidar_noise(r.depth, cfg.lidar, rng, albedo=r.albedo,
+    noisy = apply_lidar_noise(r.depth, frame_noise(cfg, split, index), rng, albedo=r.albedo,
                               cos_incidence=r.cos_incidence, gloss=r.gloss)  # fmt: skip
     min_pixels = cfg.min_visible_fraction * cfg.width * cfg.height
     ids, counts = np.unique(r.label[r.label > 0], return_counts=True)
