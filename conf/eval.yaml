@@ -7,7 +7,7 @@ defaults:
   - _self_
   - paths: default
   - hydra: default
-  - data: synthetic_tabletop
+  - data: synthetic_tabletop_noise_mix  # the main job's (a run's own config replaces it)
   - cdl: none               # not used by evaluation (before model, as in train.yaml)
   - model: m8p4
   - trainer: cpu

@@ -53,6 +53,7 @@ def first_reaching(rows: list[dict[str, float]], key: str, target: float) -> flo
 def train_for(minutes: float, overrides: list[str], out_dir: Path) -> None:
     """Run ``src/train.py`` until its curve passes ``minutes`` of training, then stop it."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "overrides.txt").write_text("\n".join(overrides) + "\n")
     cmd = [sys.executable, str(ROOT / "src" / "train.py"), "logger=none", "test=false",
            f"paths.output_dir={out_dir}", "callbacks.progress_bar.refresh_rate=0", *overrides]  # fmt: skip
     log = open(out_dir / "probe.log", "w")
@@ -89,7 +90,9 @@ def main(argv: list[str] | None = None) -> None:
     if not a.reuse:
         train_for(a.minutes, a.overrides, out_dir)
     rows = read_curve(out_dir / "learning_curve.csv")
-    print(f"{a.name}: {' '.join(a.overrides) or '(the main job)'}")
+    saved = out_dir / "overrides.txt"
+    overrides = saved.read_text().split() if saved.is_file() else a.overrides
+    print(f"{a.name}: {' '.join(overrides) or '(the main job)'}")
     print("minutes  step  " + "  ".join(name for _, name in COLUMNS))
     for row in rows:
         cells = [f"{row.get(k, math.nan):>{len(n)}.1f}" for k, n in COLUMNS]

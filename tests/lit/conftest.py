@@ -96,3 +96,12 @@ def tiny_cli(tiny_data_dir, tmp_path) -> Callable[..., tuple[subprocess.Complete
 def run_script() -> Callable[..., subprocess.CompletedProcess]:
     """``run_script("train.py", *overrides)``: a CLI run with exactly the given overrides."""
     return _run_script
+
+
+def main_dataset_root(data_dir: Path) -> Path:
+    """The tiny config's own synthetic dataset under ``data_dir`` (the data dir also holds the
+    extra evaluation sets' datasets, ``data.extra_sets``)."""
+    from hydra.utils import instantiate
+
+    cfg = compose_config(TINY, data_dir / ".compose", data_dir)
+    return Path(instantiate(cfg.data).synthetic_root())

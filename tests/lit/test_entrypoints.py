@@ -9,6 +9,8 @@ import time
 import pytest
 import torch
 
+from .conftest import main_dataset_root
+
 
 def _metrics(run_dir):
     return json.loads((run_dir / "test" / "metrics.json").read_text())
@@ -85,7 +87,7 @@ def _odd_test_split(data_dir, target):
 
     from dttd.data.dttd_mobile import DTTDMobileDataset
 
-    (root,) = data_dir.glob("synthetic-*")
+    root = main_dataset_root(data_dir)
 
     def counts(split):
         ds = DTTDMobileDataset(root, root / "config" / split, num_points=32, crop_size=32)

@@ -20,7 +20,7 @@ from dttd.inference.export import (
 from dttd.lit.run import train
 
 from ..compose import compose_config
-from .conftest import REPO, TINY
+from .conftest import REPO, TINY, main_dataset_root
 
 pytest.importorskip("onnxruntime")
 
@@ -72,7 +72,7 @@ def test_onnx_export_matches_torch_eager(name, tiny_data_dir, tmp_path):
         assert rot <= 0.01 and trans <= 1e-4, (batch, rot, trans)
         assert R.shape == (batch, 3, 3) and np.allclose(conf, conf_ref, atol=1e-4)
     # real frames through both predictors
-    (root,) = tiny_data_dir.glob("synthetic-*")
+    root = main_dataset_root(tiny_data_dir)
     from .test_predictor import _frame
 
     for frame in (root / "config" / "test_data_list.txt").read_text().split():

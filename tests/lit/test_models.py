@@ -13,6 +13,8 @@ from tests.lit.test_predict import _unlabeled_copy
 
 from dttd.lit.run import evaluate, train
 
+from .conftest import main_dataset_root
+
 OTHER_MODELS = sorted(
     p.stem for p in (CONF / "model").glob("*.yaml") if not re.fullmatch(r"m\d+p\d+", p.stem)
 )
@@ -50,7 +52,7 @@ def test_train_resume_evaluate_and_predict(model, tiny_cfg, tiny_data_dir, tmp_p
     evaluated = json.loads((tmp_path / "ev" / "test" / "metrics.json").read_text())
     assert evaluated["run"]["net"] == written["run"]["net"]
 
-    (dataset_root,) = tiny_data_dir.glob("synthetic-*")
+    dataset_root = main_dataset_root(tiny_data_dir)
     frames = _unlabeled_copy(dataset_root, tmp_path / "unlabeled")
     evaluate(
         tiny_cfg(

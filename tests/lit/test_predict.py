@@ -10,6 +10,8 @@ import numpy as np
 
 from dttd.lit.run import evaluate, train
 
+from .conftest import main_dataset_root
+
 
 def _unlabeled_copy(dataset_root, target):
     """The tiny test frames with the poses removed from every meta file."""
@@ -30,7 +32,7 @@ def _unlabeled_copy(dataset_root, target):
 
 def test_eval_on_unlabeled_frames_writes_poses_and_overlays(tiny_cfg, tiny_data_dir, tmp_path):
     run = train(tiny_cfg("test=false", output_dir=tmp_path / "run"))
-    (dataset_root,) = tiny_data_dir.glob("synthetic-*")
+    dataset_root = main_dataset_root(tiny_data_dir)
     frames = _unlabeled_copy(dataset_root, tmp_path / "unlabeled")
     ev = evaluate(
         tiny_cfg(

@@ -16,7 +16,7 @@ from dttd.inference import PredictorError
 from dttd.lit.run import evaluate, train
 
 from ..compose import compose_config
-from .conftest import TINY
+from .conftest import TINY, main_dataset_root
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +25,7 @@ def trained(tiny_data_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("predictor_run")
     cfg = compose_config([*TINY, "test=false"], out, tiny_data_dir)
     run = train(cfg)
-    (root,) = tiny_data_dir.glob("synthetic-*")
+    root = main_dataset_root(tiny_data_dir)
     return Path(run["last_ckpt"]), root
 
 

@@ -112,17 +112,18 @@ def test_skip_stops_after_too_many_consecutive(fault_case, cfg):
 
 
 def test_skip_stops_when_too_much_of_an_epoch_is_skipped(fault_case, cfg):
-    overrides = ("nonfinite_loss.action=skip", "nonfinite_loss.max_fraction=0.4")
+    overrides = ("nonfinite_loss.action=skip", "nonfinite_loss.max_fraction=0.2")
     inject = NaNAt([0, 2])
     with pytest.raises(NonFiniteLossError) as err:
         train(cfg(*overrides), extra_callbacks=[inject])
-    assert 2 / inject.epoch_length > 0.4  # the tiny epoch has 3-4 batches
+    # the tiny epoch (its own and the low-noise set's training frames) has 7-8 batches
+    assert 2 / inject.epoch_length > 0.2
     with fault_case.expect_error(
-        "NaN loss in 2 of an epoch's 3-4 batches, action=skip: stops at max_fraction",
+        "NaN loss in 2 of an epoch's 7-8 batches, action=skip: stops at max_fraction",
         NonFiniteLossError,
         mentions=[
             f"2 of this epoch's {inject.epoch_length} batches",
-            "max_fraction=0.4",
+            "max_fraction=0.2",
             "epoch 0",
         ],
     ):
