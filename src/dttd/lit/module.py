@@ -509,7 +509,9 @@ class DTTDLitModule(pl.LightningModule):
         for set_name in self.eval_sets:
             stage = _stage_name("val", set_name)
             metric = self._metric(stage)
-            if not metric.update_called:  # e.g. a sanity check that ran the first loader only
+            # No batch of this set on any process (e.g. limit_val_batches): nothing to pool. Asked
+            # of every rank, since compute() synchronises and a rank without batches must join.
+            if not self._any_rank(metric.update_called):
                 continue
             results = metric.compute()
             add_s = metric.per_instance()["add_s"].float()
@@ -532,7 +534,7 @@ class DTTDLitModule(pl.LightningModule):
         summaries: dict[str, Any] = {}
         for set_name in self.eval_sets:
             metric = self._metric(_stage_name("test", set_name))
-            if not metric.update_called:
+            if not self._any_rank(metric.update_called):  # every rank joins compute()'s sync
                 continue
             summaries[self.eval_set_labels.get(set_name, str(set_name))] = self._end_test_set(
                 set_name, metric
@@ -579,7 +581,7 @@ class DTTDLitModule(pl.LightningModule):
         self, out_dir: Path, metric, results, per_instance, frames, baseline, poses, extra_info
     ) -> dict[str, str]:
         try:
-            figure = metric.plot()[0]
+            figure = metric.plot(data=per_instance)[0]  # no sync: rank 0 alone draws
         except Exception as err:  # a plot must never lose the tables
             self.print(f"accuracy-threshold plot failed: {err}")
             figure = None

@@ -115,15 +115,16 @@ def plot_learning_curve(rows: Sequence[Mapping[str, float]], main_label: str = "
     series(left, "val/add_auc", "ADD AUC" + (f" ({main_label})" if extras else ""), "o-")
     for name in extras:
         series(left, f"val_{name}/add_auc", f"ADD AUC ({name})", "o--")
-    series(left, "val/adds_auc", "ADD-S AUC", "s--")
-    series(left, "val/add_lt_2cm", "ADD < 2 cm (%)", "^:")
+    tag = f" ({main_label})" if extras else ""
+    series(left, "val/adds_auc", f"ADD-S AUC{tag}", "s--")
+    series(left, "val/add_lt_2cm", f"ADD < 2 cm (%){tag}", "^:")
     left.set(xlabel="training time (min)", ylabel="validation figure", ylim=(0, 100))
-    series(right, "val/rot_err_median", "plain", "o-")
+    series(right, "val/rot_err_median", f"plain{tag}", "o-")
     label = "appearance-symmetry-aware" + (f" ({main_label})" if extras else "")
     series(right, "val/rot_err_sym_median", label, "s-")
     for name in extras:
         series(right, f"val_{name}/rot_err_sym_median", f"appearance-aware ({name})", "s--")
-    series(right, "val/rot_err_shape_median", "shape-symmetry-aware", "^:")
+    series(right, "val/rot_err_shape_median", f"shape-symmetry-aware{tag}", "^:")
     # 20 deg: the main job's target for the appearance-symmetry-aware median.
     right.axhline(20.0, color="0.6", lw=0.8, ls="--", label="20 deg")
     right.set(xlabel="training time (min)", ylabel="median rotation error (deg)", ylim=(0, 135))

@@ -345,15 +345,19 @@ class PoseMetrics(Metric):
         per_object: bool = False,
         distances: Sequence[str] = ("add", "adds"),
         num: int = 201,
+        data: Mapping[str, torch.Tensor] | None = None,
     ):
         """Accuracy-threshold curves (pooled; one per object as well with ``per_object``).
+
+        ``data``: :meth:`per_instance`'s result when the caller has it (it synchronises across
+        processes, so a caller drawing on one rank only must pass what every rank gathered).
 
         Returns:
             ``(fig, ax)``, a matplotlib figure drawn with the Agg canvas (no display needed).
         """
         from dttd.metrics.plot import plot_accuracy_curves
 
-        data = self.per_instance()
+        data = self.per_instance() if data is None else data
         return plot_accuracy_curves(
             {name: data[name] for name in distances},
             obj_id=data["obj_id"],
