@@ -26,8 +26,10 @@ from .train_support import (
     weights,
 )
 
-EPOCHS = 3  # 3 training batches per epoch in the tiny preset: steps 0..8
-COMMON = (f"trainer.max_epochs={EPOCHS}", "test_ckpt=last", "optim.decay_margin=10.0")
+EPOCHS = 3  # 3 training batches per epoch of the tiny preset's own frames: steps 0..8
+# The low-noise set (data.extra_sets) not trained on, so the epochs stay that short.
+COMMON = (f"trainer.max_epochs={EPOCHS}", "test_ckpt=last", "optim.decay_margin=10.0",
+          "data.extra_sets.low_noise.train=false")  # fmt: skip
 CHAOS = "+callbacks.chaos._target_=train_chaos.KillAt"
 FIGURES = ("add_auc", "adds_auc", "add_s_auc", "add_lt_2cm", "adds_lt_2cm", "count")
 
