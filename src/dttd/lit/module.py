@@ -22,6 +22,10 @@ the batch's frames and objects (the checkpoints on disk are those from before); 
 optimiser step of that batch (the network's buffers, e.g. BatchNorm statistics, are restored),
 counts it, and stops once ``max_consecutive`` batches in a row or more than ``max_fraction`` of an
 epoch's batches were skipped.
+
+Over 500 lines, one class: the LightningModule's hooks share its state (metrics per stage and
+set, the non-finite policy, the checkpoint state); splitting them along those seams (non-finite
+policy, test outputs, optimiser set-up) is issue 31's restructuring.
 """
 
 from __future__ import annotations

@@ -44,8 +44,7 @@ def _strength_config(cfg: DictConfig, strength: float) -> DictConfig:
     """The evaluation config of one strength: test frames only, no extra sets."""
     sub = cfg.copy()
     with open_dict(sub):
-        for key in ("strengths",):
-            sub.pop(key, None)
+        sub.pop("strengths", None)
         sub.paths.output_dir = str(Path(cfg.paths.output_dir) / f"strength_{strength:g}")
         sub.data.extra_sets = {}
         sub.data.synthetic.lidar.strength = float(strength)

@@ -4,6 +4,9 @@ Each head is an MLP ``in_dim -> 640 -> 256 -> 128 -> num_classes * k`` (as offic
 output rows of each instance's class are evaluated: the last layer's weights are gathered per
 batch element, so a batch may mix classes (the official code uses the first element's class for
 the whole batch). The layout of the last layer (class-major, ``class * k + j``) is the official one.
+
+Over 500 lines: every head of the pose networks and the copy classifiers in one place; the
+levers measured and not kept leave it in issue 31's restructuring.
 """
 
 from __future__ import annotations

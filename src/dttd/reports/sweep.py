@@ -15,6 +15,9 @@ skips finished jobs and resumes interrupted ones from their ``last.ckpt``.
 
 Composing costs about a second per job, so keys are cached in ``<root>/job_keys.json``, keyed by
 a hash of ``conf/`` and the config schemas: any config change recomputes them.
+
+Over 500 lines: sweep spec, job identity, status, plan and estimate, the threaded runner and
+the launcher batch; their split into files of one job each is issue 31's restructuring.
 """
 
 from __future__ import annotations

@@ -6,6 +6,9 @@ what every training run writes (docs/ARCHITECTURE.md, "Run outputs"): ``test/met
 one value of every swept override other than the seed; its cells are the mean and sample std
 (ddof 1) over the seeds that finished. A failed, interrupted or missing job never disappears:
 its row says so (with the file to look at), and the other jobs' figures stay.
+
+Over 500 lines: collection, table model, formatting, claims and per-object tables; their split
+into files of one job each is issue 31's restructuring.
 """
 
 from __future__ import annotations
@@ -317,6 +320,15 @@ def _data_description(config: Mapping[str, Any]) -> str:
     )
 
 
+def _shown(path: Path) -> Path:
+    """``path`` relative to the working directory where it lies below it: committed tables
+    name no absolute path of the machine that made them."""
+    try:
+        return path.resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        return path
+
+
 def provenance(results: Sequence[JobResult], root: str | os.PathLike = "") -> list[str]:
     """Lines saying which preset, data, points and seeds the measured figures come from."""
     presets: dict[str, str] = {}
@@ -349,7 +361,9 @@ def provenance(results: Sequence[JobResult], root: str | os.PathLike = "") -> li
         + ".",
     ]
     if root:
-        lines.append(f"Job outputs: {Path(root) / 'jobs'}/<key>/ (job.json names each job).")
+        lines.append(
+            f"Job outputs: {_shown(Path(root) / 'jobs')}/<key>/ (job.json names each job)."
+        )
     return lines
 
 
