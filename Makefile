@@ -39,9 +39,10 @@ test-slow: $(STAMP) ## Run only the slow tests
 	$(PY) -m pytest -m slow $(ARGS)
 
 .PHONY: lint
-lint: $(STAMP) ## ruff check and format check
+lint: $(STAMP) ## ruff check and format check, the import layers (import-linter, [tool.importlinter])
 	$(PY) -m ruff check src tests benchmarks notebooks tools
 	$(PY) -m ruff format --check src tests benchmarks notebooks tools
+	$(VENV)/bin/lint-imports
 
 .PHONY: typecheck
 typecheck: $(STAMP) ## mypy over src/ (basic mode, [tool.mypy] in pyproject.toml): zero errors

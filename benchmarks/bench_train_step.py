@@ -154,9 +154,9 @@ def train_steps(overrides: list[str], steps: int, val_every: int | None = None) 
     import lightning.pytorch as pl
     from hydra.utils import instantiate
 
+    from dttd.jobs.run import _module_kwargs
     from dttd.lit.config import resolved_container
     from dttd.lit.module import DTTDLitModule
-    from dttd.lit.run import _module_kwargs
 
     cfg = compose(
         [*DATA_OVERRIDES, "logger=none", "callbacks=none", "extras.print_config=false", *overrides]

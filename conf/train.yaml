@@ -27,8 +27,7 @@ resume_in_place: true       # resume writes into that run's own directory (check
                             # W&B); false: into this invocation's new output directory
 baseline: true              # also score the centroid + identity baseline on the test split
 
-loss:
-  w: 0.015                  # initial weight of the confidence regulariser in L_ADD
+# loss.*: the schema's (dttd.lit.config.LossConfig, PoseLoss's defaults); presets set their own.
 
 nonfinite_loss:             # a NaN / inf training loss
   action: stop              # stop: error naming step, epoch, batch, frames | skip: skip the batch
@@ -48,6 +47,8 @@ optim:
   cosine_over: steps        # steps | budget: also end the cosine when trainer.max_time runs out
   lr_scale: {}              # {submodule path or class name: factor}: that part at factor x the curve
   fused: false              # AdamW's fused kernel (all parameters in one pass) instead of its loop
+  ema_decay: 0.0            # > 0: validate, checkpoint and test a moving average of the weights
+  copy_prefit_steps: 0      # > 0: fit the copy classifier's colour field alone first, this many batches
 
 extras:
   print_config: true

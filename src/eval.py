@@ -9,8 +9,8 @@ import hydra
 from omegaconf import DictConfig
 
 import dttd.lit.config  # noqa: F401  (registers the config schemas and resolvers)
+from dttd.jobs.run import evaluate
 from dttd.lit.disk import disk_errors
-from dttd.lit.run import evaluate
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="eval")

@@ -8,8 +8,8 @@ import hydra
 from omegaconf import DictConfig
 
 import dttd.lit.config  # noqa: F401  (registers the config schemas and resolvers)
+from dttd.jobs.robustness import robustness_curve
 from dttd.lit.disk import disk_errors
-from dttd.lit.robustness import robustness_curve
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="robustness")

@@ -10,8 +10,8 @@ import hydra
 from omegaconf import DictConfig
 
 import dttd.lit.config  # noqa: F401  (registers the config schemas and resolvers)
+from dttd.jobs.run import train
 from dttd.lit.disk import disk_errors
-from dttd.lit.run import train
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")

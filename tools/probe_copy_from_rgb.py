@@ -53,7 +53,7 @@ class SmallCNN(nn.Module):
 def main() -> None:
     from dttd.data.dttd_mobile import DTTDMobileDataset
     from dttd.data.synthetic.objects import OBJECTS
-    from dttd.lit.module import shape_symmetry_table
+    from dttd.symmetry import shape_symmetry_table
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--root", type=Path, default=None)

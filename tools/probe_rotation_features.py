@@ -31,8 +31,7 @@ from pathlib import Path
 
 import torch
 
-from dttd.lit.checkpoint import load_module
-from dttd.lit.run import load_run_config
+from dttd.checkpoint import load_module, load_run_config
 
 
 def collect(module, loader, limit: int) -> dict[str, torch.Tensor]:
@@ -149,10 +148,10 @@ def main() -> None:
     from hydra.utils import instantiate
 
     from dttd.data.synthetic.objects import OBJECTS
-    from dttd.lit.module import shape_symmetry_table
     from dttd.metrics.functional import rotation_error_sym_deg
     from dttd.models.contract import full_model_config
     from dttd.models.losses import canonical_symmetric_target
+    from dttd.symmetry import shape_symmetry_table
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("ckpt", type=Path)

@@ -9,6 +9,7 @@ one two-threaded runner. Run it on a quiet machine: a job running beside it dist
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import sys
 import time
@@ -21,6 +22,7 @@ from bench_models import _batch, _build, _train_step
 
 
 def main() -> int:
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     cfg, _, net, loss = _build("ablation_cpu", ["model=m8p4", "+gff=true"])
     batch = _batch(int(cfg.data.batch_size), int(cfg.data.num_points), int(cfg.data.crop_size),
                    int(cfg.data.num_model_points), 72)  # fmt: skip

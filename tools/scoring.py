@@ -9,8 +9,7 @@ from typing import Any
 
 import torch
 
-from dttd.lit.checkpoint import load_module
-from dttd.lit.run import load_run_config
+from dttd.checkpoint import load_module, load_run_config
 
 
 def load_for_scoring(ckpt: Path, split: str, **data_options: Any):

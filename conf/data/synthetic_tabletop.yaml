@@ -6,7 +6,8 @@
 # `data=synthetic` is the broader mix that the CPU ablation sweeps (experiment=ablation_cpu) were
 # measured on: 60% tables with objects resting on any face, 40% objects floating in uniformly
 # random orientations, and prints that repeat around objects (several orientations look alike).
-# On that mix the CPU preset's 8 epochs do not learn rotation at all (README, main job).
+# On that mix the CPU preset's 8 epochs do not learn rotation at all
+# (docs/results/main_job_history.md).
 defaults:
   - synthetic
   - _self_

@@ -7,7 +7,7 @@
 # - the depth map misaligned to the colour image by up to 2 LiDAR pixels (a moving phone);
 # - dropouts on specular surfaces (cans, bottles, markers) besides dark and grazing ones.
 # At lidar.strength 1 the mean depth-ADD matches DTTD-Mobile's 0.239 m within 0.03, markers
-# worst (docs/results/cpu/noise_calibration.md; `python -m dttd.data.synthetic.calibrate`
+# worst (docs/results/cpu/noise_calibration.md; `python -m dttd.reports.calibrate`
 # measures it, tests/data/test_synthetic_noise.py pins it). The strength scales every part.
 defaults:
   - synthetic_tabletop

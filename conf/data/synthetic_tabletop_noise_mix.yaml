@@ -7,7 +7,7 @@
 # - dttd_level (the main split, which picks the best checkpoint): the DTTD-like scenes at
 #   strength 1, mean depth-ADD 0.248 m;
 # - low_noise: data=synthetic_tabletop's own validation and test frames (the same frames).
-# Why a mix rather than one level: README, "The main job's data".
+# Why a mix rather than one level: docs/results/main_job.md, "The data and why".
 defaults:
   - synthetic_tabletop_dttd
   - _self_

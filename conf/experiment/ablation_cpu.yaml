@@ -5,7 +5,8 @@
 # rotation is learnable and the depth error at LiDAR strength 1 is DTTD-Mobile's), trained for a
 # fixed number of steps so that a job's figures do not depend on the machine's speed (the main
 # job's 13-minute budget would). 3 epochs of 800 training frames (about 310 optimiser steps) fit
-# every sweep of sweeps/ with 3 seeds into the 3 hours the README states on 2 cores
+# every sweep of sweeps/ with 3 seeds into 3 hours on 2 cores (docs/results/cpu/README.md,
+# "Wall times")
 # (`python -m dttd.reports estimate` gives the estimate for the current machine).
 # At this length the network learns position and the shape's orientation (its axis, a box's
 # yaw up to its symmetry), not yet which symmetric copy the print tells apart: ADD-S and the

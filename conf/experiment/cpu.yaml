@@ -41,14 +41,14 @@ optim:
   decay_margin: 1.0e-6
   # The cosine runs over whichever of the epochs and the 13 minutes ends first, so every
   # machine ends its budget annealed and a faster one makes more epochs in the same minutes
-  # (README, "What the main job does").
+  # (docs/results/main_job_history.md, "What the main job does and what it measured").
   cosine_over: budget
   # DenseFusion's refiner (model.refine_iterations > 0) starts once the mean validation ADD(S)
   # is below this: the release's 0.013 m is far below what this scale reaches.
   refine_margin: 0.05
   # The appearance copy classifier's colour field is a small regression of its own (the
   # pixels' colours at their ground-truth object coordinates) and learns too slowly at the
-  # network's rate; at 30x the copy is told right far more often (README, the recipe table).
+  # network's rate; at 30x the copy is told right far more often (docs/results/main_job_history.md, the recipe table).
   # (A network without that classifier, e.g. DenseFusion's pooled one, trains as before; the
   # run's log says the scale was not applied.)
   lr_scale:

@@ -29,6 +29,7 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -46,6 +47,7 @@ __all__ = [
     "object_diameter",
     "object_info_from_points",
     "read_models_info",
+    "shape_symmetry_table",
     "symmetry_transforms",
     "write_models_info",
 ]
@@ -473,3 +475,23 @@ def object_info_from_points(
 def transforms_tensor(sym: Symmetries, steps: int | None = None, dtype=torch.float64):
     """:func:`symmetry_transforms` as a ``(K, 4, 4)`` torch tensor."""
     return torch.as_tensor(symmetry_transforms(sym, steps), dtype=dtype)
+
+
+def shape_symmetry_table(
+    object_info: Mapping[int, Any], num_classes: int, steps: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(num_classes, K, 4, 4)`` float32: each class's shape-symmetry transforms (continuous
+    ones at ``steps`` angles per turn), padded with the identity to the largest set ``K``;
+    classes without info get the identity alone. Also ``(num_classes,)`` int64: the counts."""
+    sets = {
+        int(c): torch.as_tensor(symmetry_transforms(info.shape, steps), dtype=torch.float32)
+        for c, info in object_info.items()
+        if int(c) < num_classes
+    }
+    K = max([len(v) for v in sets.values()] + [1])
+    table = torch.eye(4).expand(num_classes, K, 4, 4).clone()
+    counts = torch.ones(num_classes, dtype=torch.int64)
+    for c, T in sets.items():
+        table[c, : len(T)] = T
+        counts[c] = len(T)
+    return table, counts

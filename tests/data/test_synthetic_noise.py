@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from dttd.data.synthetic import LidarNoiseConfig, SyntheticConfig, apply_lidar_noise, depth_add
-from dttd.data.synthetic.calibrate import FAMILIES, calibration_table
 from dttd.data.synthetic.render import (
     Background,
     Scene,
@@ -22,6 +21,7 @@ from dttd.data.synthetic.render import (
     sample_scene,
 )
 from dttd.geometry import pose_matrix_np
+from dttd.reports.calibrate import FAMILIES, calibration_table
 
 SIZE = (320, 240)
 BOX, MARKER = 1, 10
@@ -208,7 +208,7 @@ def test_tabletop_scenes_carry_less_depth_error_than_the_mix():
 def dttd_like_calibration():
     """data=synthetic_tabletop_dttd at strengths 0.03, 1 and 1.5: 120 scenes (the mean over
     instances of a heavy-tailed error needs that many to sit within +-0.02 m)."""
-    from dttd.data.synthetic.calibrate import synthetic_config_of
+    from dttd.reports.calibrate import synthetic_config_of
 
     cfg = synthetic_config_of("synthetic_tabletop_dttd")
     return calibration_table([0.03, 1.0, 1.5], cfg, num_frames=120)
@@ -230,7 +230,7 @@ def test_dttd_like_tabletop_scenes_reach_dttd_mobiles_depth_error(dttd_like_cali
 def test_dttd_like_layout_is_what_raises_the_tabletop_error():
     """Same objects and noise settings: the DTTD-like layout (low views, a table ending behind
     the objects, standing markers) carries several times the tabletop default's error."""
-    from dttd.data.synthetic.calibrate import synthetic_config_of
+    from dttd.reports.calibrate import synthetic_config_of
 
     dttd_like = synthetic_config_of("synthetic_tabletop_dttd")
     tabletop = dataclasses.replace(
@@ -270,7 +270,7 @@ def test_depth_add_agrees_with_the_loaders(box_and_marker):
 
 
 def test_calibration_cli_writes_table_csv_and_figure(tmp_path, capsys):
-    from dttd.data.synthetic.calibrate import main
+    from dttd.reports.calibrate import main
 
     out = tmp_path / "cal"
     main(["--data", "synthetic_tabletop", "--frames", "2", "--strengths", "0,1",

@@ -12,9 +12,9 @@ from torch.utils.data import ConcatDataset
 
 from dttd.data.synthetic import SyntheticConfig, config_hash
 from dttd.data.synthetic.generate import frame_noise
+from dttd.jobs.robustness import robustness_curve
+from dttd.jobs.run import train
 from dttd.lit.config import ConfigError
-from dttd.lit.robustness import robustness_curve
-from dttd.lit.run import train
 
 from ..compose import compose_config
 

@@ -10,14 +10,9 @@ import numpy as np
 import pytest
 
 from dttd import PosePredictor
-from dttd.inference.export import (
-    ExportConfig,
-    example_inputs,
-    export_checkpoint,
-    onnx_runner,
-    pose_parity,
-)
-from dttd.lit.run import train
+from dttd.inference.export import ExportConfig, example_inputs, export_checkpoint, pose_parity
+from dttd.inference.runners import onnx_runner
+from dttd.jobs.run import train
 
 from ..compose import compose_config
 from .conftest import REPO, TINY, main_dataset_root

@@ -11,7 +11,7 @@ import pytest
 from tests.compose import CONF
 from tests.lit.test_predict import _unlabeled_copy
 
-from dttd.lit.run import evaluate, train
+from dttd.jobs.run import evaluate, train
 
 from .conftest import main_dataset_root
 

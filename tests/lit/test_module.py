@@ -10,8 +10,8 @@ import lightning.pytorch as pl
 import pytest
 import torch
 
+from dttd.jobs.run import evaluate, train
 from dttd.lit.config import ConfigError
-from dttd.lit.run import evaluate, train
 
 VARIANTS = ["m0p6", "m2p1", "m2p2", "m2p4", "m4p2", "m8p4"]
 
@@ -189,7 +189,7 @@ def test_eval_from_checkpoint_reuses_the_run_config(tiny_cfg, tmp_path):
 def test_eval_rejects_a_conflicting_model_override(tiny_cfg, tmp_path):
     from omegaconf import OmegaConf
 
-    from dttd.lit.run import merge_eval_config
+    from dttd.jobs.run import merge_eval_config
 
     trained = tiny_cfg("model=m8p4", "+gff=true")
     asked = tiny_cfg("ckpt_path=/x.ckpt", "model=m2p1", name="eval")
@@ -241,7 +241,7 @@ def test_symmetry_warmup_switches_the_loss_after_its_epochs(tiny_cfg, tmp_path):
 
 def test_shape_symmetry_table_pads_with_the_identity():
     from dttd.data.synthetic.objects import object_info
-    from dttd.lit.module import shape_symmetry_table
+    from dttd.symmetry import shape_symmetry_table
 
     table, counts = shape_symmetry_table({0: object_info(1), 2: object_info(2)}, 4, steps=12)
     assert counts.tolist() == [4, 1, 24, 1]

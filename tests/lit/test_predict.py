@@ -8,7 +8,7 @@ import shutil
 import cv2
 import numpy as np
 
-from dttd.lit.run import evaluate, train
+from dttd.jobs.run import evaluate, train
 
 from .conftest import main_dataset_root
 

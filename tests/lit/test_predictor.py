@@ -13,7 +13,7 @@ import pytest
 from dttd import PosePredictor
 from dttd.data.checks import read_image
 from dttd.inference import PredictorError
-from dttd.lit.run import evaluate, train
+from dttd.jobs.run import evaluate, train
 
 from ..compose import compose_config
 from .conftest import TINY, main_dataset_root
@@ -137,7 +137,7 @@ def test_predictor_names_the_bad_argument(trained, change, message):
 
 
 def test_predictor_refuses_a_foreign_checkpoint(tmp_path):
-    from dttd.lit.checkpoint import CheckpointError
+    from dttd.checkpoint import CheckpointError
 
     path = tmp_path / "foreign.ckpt"
     import torch
@@ -149,7 +149,7 @@ def test_predictor_refuses_a_foreign_checkpoint(tmp_path):
 
 def test_predictor_overlay_matches_poses_json(trained, tmp_path):
     """frames_dir prediction is the predictor's: poses.json holds its poses."""
-    from dttd.lit.predict import predict_frames
+    from dttd.inference.frames import predict_frames
 
     ckpt, root = trained
     predictor = PosePredictor.from_checkpoint(ckpt)

@@ -10,9 +10,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from dttd.checkpoint import CheckpointError, read_checkpoint
+from dttd.jobs.run import check_resume_config, evaluate, train
 from dttd.lit.callbacks import AtomicCheckpointIO
 from dttd.lit.config import ConfigError
-from dttd.lit.run import CheckpointError, check_resume_config, evaluate, read_checkpoint, train
 
 from ..compose import compose_config
 from .train_support import compose_train, tiny_data
@@ -179,7 +180,7 @@ def test_checkpoints_of_the_platform_load_weights_only(trained):
 def test_load_module_is_the_one_reader(fault_case, trained, tmp_path):
     """load_module gives the trained weights in eval mode, refuses every bad file like
     read_checkpoint, and names the file when the weights do not fit the network they name."""
-    from dttd.lit.checkpoint import load_module
+    from dttd.checkpoint import load_module
 
     good, _ = trained
     module = load_module(good)

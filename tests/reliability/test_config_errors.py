@@ -19,7 +19,7 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
 import dttd.lit.config  # noqa: F401  (registers the schemas and resolvers)
-from dttd.lit import run as lit_run
+from dttd.jobs import run as lit_run
 from dttd.lit.config import ConfigError, resolved_container
 
 from ..compose import compose_config

@@ -18,9 +18,9 @@ import pytest
 import torch
 
 import dttd.lit.config  # noqa: F401  (registers the schemas and resolvers)
+from dttd.jobs import run as lit_run
 from dttd.lit import callbacks as lit_callbacks
 from dttd.lit import disk as lit_disk
-from dttd.lit import run as lit_run
 from dttd.lit.module import DTTDLitModule
 
 from ..compose import compose_config

@@ -13,7 +13,7 @@ import random
 import pytest
 import torch
 
-from dttd.lit.run import train
+from dttd.jobs.run import train
 
 from .train_support import (
     compose_train,

@@ -8,8 +8,8 @@ import lightning.pytorch as pl
 import pytest
 import torch
 
+from dttd.jobs.run import train
 from dttd.lit.module import NonFiniteLossError
-from dttd.lit.run import train
 
 from .train_support import compose_train, tiny_data, weights
 

@@ -8,8 +8,8 @@ import lightning.pytorch as pl
 import pytest
 from lightning.pytorch.loggers import WandbLogger
 
+from dttd.jobs.run import train
 from dttd.lit.callbacks import TextProgress
-from dttd.lit.run import train
 
 from .train_support import compose_train, tiny_data
 

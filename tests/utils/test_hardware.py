@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from omegaconf import OmegaConf
 
-from dttd.lit.run import resolve_precision
+from dttd.jobs.run import resolve_precision
 from dttd.utils import hardware
 
 

@@ -5,8 +5,9 @@
 #   python -m dttd.reports run --scale paper --launcher slurm_gpu \
 #       -o hydra.launcher.partition=<partition> -o hydra.launcher.account=<account>
 # Partition and account come from the command line (null: the cluster's defaults); the
-# timeout covers one paper-scale job (100 epochs of DTTD-Mobile on one GPU, README "GPU and
-# clusters"), and an interrupted job resumes from its last.ckpt when the sweep is rerun.
+# timeout covers one paper-scale job (100 epochs of DTTD-Mobile on one GPU,
+# docs/results/cluster_budget.md), and an interrupted job resumes from its last.ckpt when the
+# sweep is rerun.
 defaults:
   - submitit_slurm
 

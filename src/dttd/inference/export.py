@@ -27,7 +27,6 @@ quantisation and a Core ML conversion.
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -38,7 +37,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from dttd.inference.predictor import PredictorError, Runner, load_trained
+from dttd.checkpoint import load_trained
+from dttd.inference.runners import (
+    INPUT_NAMES,
+    OUTPUT_NAMES,
+    PredictorError,
+    onnx_runner,
+    settings_json,
+)
 
 __all__ = [
     "FORMATS",
@@ -52,8 +58,6 @@ __all__ = [
 ]
 
 FORMATS = ("onnx", "export")
-INPUT_NAMES = ("rgb", "points", "choose", "obj_id")
-OUTPUT_NAMES = ("R", "t", "conf")
 #: What an export must reproduce of torch eager's poses.
 ROTATION_TOLERANCE_DEG = 0.01
 TRANSLATION_TOLERANCE_M = 1e-4
@@ -109,25 +113,6 @@ def _load(ckpt_path: str | Path) -> tuple[nn.Module, dict[str, Any]]:
     module, settings = load_trained(ckpt_path)
     settings["model"] = model_label(dict(module.hparams["net"]))
     return module.net.eval(), settings
-
-
-def settings_json(settings: Mapping[str, Any]) -> str:
-    """The settings as the JSON an exported file carries in its metadata."""
-    return json.dumps({**settings, "class_names": {str(k): v for k, v in
-                                                   settings["class_names"].items()}})  # fmt: skip
-
-
-def settings_from_json(text: str, where: str | Path) -> dict[str, Any]:
-    try:
-        raw = json.loads(text)
-        raw["class_names"] = {int(k): str(v) for k, v in raw["class_names"].items()}
-        for key in ("num_points", "crop_size", "min_valid_pixels", "seed"):
-            raw[key] = int(raw[key])
-    except (ValueError, KeyError, TypeError, AttributeError) as err:
-        raise PredictorError(
-            f"{where}: unreadable predictor settings in the metadata ({err!r})"
-        ) from None
-    return raw
 
 
 def export_onnx(
@@ -196,35 +181,6 @@ def export_program(net: nn.Module, settings: Mapping[str, Any], path: str | os.P
     torch.export.save(program, str(tmp), extra_files={"dttd.settings": settings_json(settings)})
     os.replace(tmp, path)
     return {"path": str(path)}
-
-
-def onnx_runner(
-    path: str | os.PathLike, providers: list[str] | None = None
-) -> tuple[Runner, dict[str, Any]]:
-    """An onnxruntime session of an exported file as a :data:`~dttd.inference.predictor.Runner`,
-    and the predictor settings from its metadata."""
-    import onnxruntime as ort
-
-    path = Path(path)
-    if not path.is_file():
-        raise PredictorError(f"{path}: no such ONNX file")
-    try:
-        session = ort.InferenceSession(str(path), providers=providers or ["CPUExecutionProvider"])
-    except Exception as err:
-        raise PredictorError(f"{path}: onnxruntime cannot load it: {err}") from None
-    meta = session.get_modelmeta().custom_metadata_map
-    if "dttd.settings" not in meta:
-        raise PredictorError(
-            f"{path}: no dttd.settings in its metadata: not written by python -m dttd.export"
-        )
-    settings = settings_from_json(meta["dttd.settings"], path)
-
-    def run(rgb, points, choose, obj_id):
-        feeds = dict(zip(INPUT_NAMES, (rgb, points, choose, obj_id), strict=True))
-        R, t, conf = session.run(list(OUTPUT_NAMES), feeds)
-        return R, t, conf
-
-    return run, settings
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """A trained pose network as a function of arrays: RGB, depth, masks and intrinsics in, poses out.
 
 ``PosePredictor.from_checkpoint(path)`` rebuilds the network from the checkpoint's own config
-(:func:`dttd.lit.checkpoint.load_module`: ``weights_only``, foreign or mismatched files refused);
+(:func:`dttd.checkpoint.load_module`: ``weights_only``, foreign or mismatched files refused);
 ``PosePredictor.from_onnx(path)`` runs an exported file (:mod:`dttd.inference.export`) with
 onnxruntime. Both prepare a frame with the training pipeline's own functions
 (:func:`~dttd.data.transforms.instance_crop`, :func:`~dttd.data.transforms.network_inputs`,
@@ -16,7 +16,7 @@ too.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,21 +24,15 @@ from typing import Any
 import numpy as np
 import torch
 
+from dttd.checkpoint import load_trained
 from dttd.data.transforms import instance_crop, label_ids, network_inputs, normalize_rgb
+from dttd.inference.runners import PredictorError, Runner, onnx_runner, torch_runner
 
 __all__ = ["ObjectPose", "PosePredictor", "PredictorError"]
 
 #: A depth whose median (under the masks) lies outside these bounds is in the wrong unit.
 MAX_MEDIAN_DEPTH_M = 20.0
 MIN_MEDIAN_DEPTH_M = 0.05
-
-#: ``runner(rgb (B,3,S,S) f32, points (B,N,3) f32, choose (B,N) i64, obj_id (B,) i64)`` ->
-#: ``R (B,3,3), t (B,3) m, conf (B,)`` as numpy arrays.
-Runner = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, ...]]
-
-
-class PredictorError(ValueError):
-    """Bad input to :class:`PosePredictor`; the message names the argument."""
 
 
 @dataclass(frozen=True)
@@ -85,16 +79,6 @@ class ObjectPose:
             confidence=self.confidence,
         )
         return out
-
-
-def _torch_runner(net: torch.nn.Module, device: torch.device) -> Runner:
-    @torch.inference_mode()
-    def run(rgb, points, choose, obj_id):
-        out = net(*(torch.from_numpy(x).to(device) for x in (rgb, points, choose, obj_id)))
-        R, t, conf = net.select_pose(out)  # the contract's pose selection
-        return tuple(x.float().cpu().numpy() for x in (R, t, conf))
-
-    return run
 
 
 class PosePredictor:
@@ -147,11 +131,11 @@ class PosePredictor:
         seed: int | None = None,
     ) -> PosePredictor:
         """A built :class:`~dttd.lit.module.DTTDLitModule` with loaded weights, and its
-        :func:`input_settings`."""
+        :func:`dttd.checkpoint.input_settings`."""
         device = torch.device(device)
         net = module.net.to(device).eval()
         return cls(
-            _torch_runner(net, device),
+            torch_runner(net, device),
             class_names=settings["class_names"],
             num_points=settings["num_points"],
             crop_size=settings["crop_size"],
@@ -166,8 +150,6 @@ class PosePredictor:
     ) -> PosePredictor:
         """An ONNX file written by ``python -m dttd.export`` (its input settings and class names
         are in its metadata), run by onnxruntime."""
-        from dttd.inference.export import onnx_runner
-
         runner, settings = onnx_runner(path, providers)
         return cls(
             runner,
@@ -339,44 +321,3 @@ class PosePredictor:
                 f"depth: the median under the masks is {median:.4g} m; float depth must be in "
                 "metres (millimetres given as float? divide by 1000, or pass uint16)"
             )
-
-
-def load_trained(
-    path: str | Path, checkpoint: dict[str, Any] | None = None
-) -> tuple[Any, dict[str, Any]]:
-    """A checkpoint's trained module (:func:`dttd.lit.checkpoint.load_module`) and its
-    :func:`input_settings`; ``checkpoint``: the file's content when the caller has read it."""
-    from dttd.lit.checkpoint import load_module, read_checkpoint
-
-    checkpoint = read_checkpoint(path) if checkpoint is None else checkpoint
-    return load_module(path, checkpoint), input_settings(checkpoint, path)
-
-
-def input_settings(checkpoint: Mapping[str, Any], path: str | Path) -> dict[str, Any]:
-    """How a checkpoint's network wants its inputs: ``num_points``, ``crop_size``,
-    ``min_valid_pixels``, ``seed`` and ``class_names`` (0-based index -> name), from what the
-    training run recorded in the checkpoint, else from the run's saved config beside it."""
-    from dttd.lit.checkpoint import CheckpointError, checkpoint_num_classes
-
-    state = checkpoint.get("dttd") or {}
-    num_classes = checkpoint_num_classes(dict(checkpoint), path)
-    names = {int(k): str(v) for k, v in (state.get("class_names") or {}).items()}
-    inputs = dict(state.get("inputs") or {})
-    if not inputs:
-        from dttd.lit.run import load_run_config
-
-        cfg = load_run_config(path)
-        if cfg is None or "data" not in cfg:
-            raise CheckpointError(
-                f"{path}: the checkpoint does not record how its inputs were prepared (crop "
-                "size, points; checkpoints written before the predictor) and no run config "
-                "(.hydra/config.yaml) lies beside it"
-            )
-        data = cfg["data"]
-        inputs = {k: int(data[k]) for k in ("num_points", "crop_size", "min_valid_pixels", "seed")}
-    inputs["num_points"] = int(checkpoint["hyper_parameters"]["net"].get("num_points", 0)) or int(
-        inputs["num_points"]
-    )
-    if set(names) != set(range(num_classes)):
-        names = {k: names.get(k, f"class {k}") for k in range(num_classes)}
-    return {**inputs, "class_names": names}

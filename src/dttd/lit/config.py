@@ -73,21 +73,30 @@ class CDLConfig:
     weight: float = 0.3
 
 
+def _loss_default(name: str) -> Any:
+    """A :class:`~dttd.models.losses.PoseLoss` argument's default: the loss's signature is the
+    one place they are written."""
+    from dttd.models.losses import PoseLoss
+
+    return inspect.signature(PoseLoss).parameters[name].default
+
+
 @dataclass
 class LossConfig:
     """ADD-with-confidence loss: the confidence regulariser's initial weight ``w``, and the
     symmetry-aware warm-up (off in the paper): for the first ``symmetry_warmup_epochs`` every
     point's ADD is measured to the nearest copy of the ground truth under the object's *shape*
     symmetries (what geometry alone cannot tell apart), continuous ones sampled at
-    ``symmetry_steps`` angles per turn; after it, the paper's ADD / ADD-S."""
+    ``symmetry_steps`` angles per turn; after it, the paper's ADD / ADD-S. The keys PoseLoss
+    takes default to its own defaults."""
 
-    w: float = 0.015
+    w: float = _loss_default("w")
     symmetry_warmup_epochs: float = 0.0
     symmetry_steps: int = 36
-    coord_weight: float = 0.0  # auxiliary object-coordinate loss (needs model.coordinate_head)
-    symmetry_weight: float = 0.02  # cross-entropy of the symmetry head (model.symmetry_copies)
-    symmetry_target: str = "nearest"  # copy the symmetric ADD is measured to: nearest | canonical
-    appearance_weight: float = 1.0  # colour-field fit of model.copy_classifier=appearance
+    coord_weight: float = _loss_default("coord_weight")  # needs model.coordinate_head
+    symmetry_weight: float = _loss_default("symmetry_weight")  # the symmetry head's cross-entropy
+    symmetry_target: str = _loss_default("symmetry_target")  # nearest | canonical
+    appearance_weight: float = _loss_default("appearance_weight")  # copy_classifier=appearance
 
 
 @dataclass
@@ -110,6 +119,12 @@ class OptimConfig:
     lr_scale: dict[str, float] = field(default_factory=dict)
     # AdamW's fused kernel (one pass over all parameters) instead of its per-tensor loop.
     fused: bool = False
+    # Exponential moving average of the weights, validated, checkpointed and tested in place of
+    # the raw weights (0: off). The decay per step; the first steps average with (1+n)/(10+n).
+    ema_decay: float = 0.0
+    # Batches on which an appearance copy classifier's colour field is fitted alone before the
+    # network trains (dttd.lit.prefit; inside the time budget). 0: none.
+    copy_prefit_steps: int = 0
 
 
 @dataclass

@@ -23,22 +23,22 @@ optimiser step of that batch (the network's buffers, e.g. BatchNorm statistics, 
 counts it, and stops once ``max_consecutive`` batches in a row or more than ``max_fraction`` of an
 epoch's batches were skipped.
 
-Over 500 lines, one class: the LightningModule's hooks share its state (metrics per stage and
-set, the non-finite policy, the checkpoint state); splitting them along those seams (non-finite
-policy, test outputs, optimiser set-up) is issue 31's restructuring.
+Over 500 lines, one class: the LightningModule's hooks, which share its state (the network,
+the metrics per stage and evaluation set, the checkpoint fields). What has a job of its own lives
+beside it: the non-finite policy (``nonfinite.py``), the optimiser and schedule
+(``schedule.py``), the test tables (``outputs.py``), the RNG state (``rng.py``).
 """
 
 from __future__ import annotations
 
+import inspect
 import logging
 import math
-import random
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
 import lightning.pytorch as pl
-import numpy as np
 import torch
 import torch.distributed as dist
 from hydra.utils import instantiate
@@ -46,75 +46,23 @@ from lightning.pytorch.utilities import rank_zero_warn
 from torchmetrics import MeanMetric
 
 from dttd.lit.baseline import centroid_baseline
-from dttd.lit.outputs import per_object_rows, to_builtin, write_test_outputs
-from dttd.lit.schedule import WarmupCosineLR, scaled_param_groups
+from dttd.lit.config import LossConfig
+from dttd.lit.nonfinite import NonFiniteLossError, NonfinitePolicy
+from dttd.lit.outputs import log_media, to_builtin, write_test_outputs
+from dttd.lit.rng import rng_state, set_rng_state
+from dttd.lit.schedule import adamw_warmup_cosine
 from dttd.metrics.spec import logged_keys
+from dttd.symmetry import shape_symmetry_table
 
 if TYPE_CHECKING:
     from torch import nn
 
-__all__ = ["METRIC_KEYS", "DTTDLitModule", "NonFiniteLossError", "shape_symmetry_table"]
+__all__ = ["METRIC_KEYS", "DTTDLitModule", "NonFiniteLossError"]
 
 #: PoseMetrics figures logged per stage (pooled over all instances): the spec table's.
 METRIC_KEYS = logged_keys()
 
 log = logging.getLogger(__name__)
-
-
-def shape_symmetry_table(
-    object_info: Mapping[int, Any], num_classes: int, steps: int
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(num_classes, K, 4, 4)`` float32: each class's shape-symmetry transforms (continuous
-    ones at ``steps`` angles per turn), padded with the identity to the largest set ``K``;
-    classes without info get the identity alone. Also ``(num_classes,)`` int64: the counts."""
-    from dttd.symmetry import symmetry_transforms
-
-    sets = {
-        int(c): torch.as_tensor(symmetry_transforms(info.shape, steps), dtype=torch.float32)
-        for c, info in object_info.items()
-        if int(c) < num_classes
-    }
-    K = max([len(v) for v in sets.values()] + [1])
-    table = torch.eye(4).expand(num_classes, K, 4, 4).clone()
-    counts = torch.ones(num_classes, dtype=torch.int64)
-    for c, T in sets.items():
-        table[c, : len(T)] = T
-        counts[c] = len(T)
-    return table, counts
-
-
-#: The default handling of a non-finite loss (``conf/train.yaml``'s ``nonfinite_loss``).
-NONFINITE_DEFAULTS = {"action": "stop", "max_consecutive": 10, "max_fraction": 0.1}
-
-
-class NonFiniteLossError(RuntimeError):
-    """A NaN or inf training loss (``nonfinite_loss.action=stop``, or too many skipped)."""
-
-
-def _rng_state() -> dict[str, Any]:
-    """Global RNG states as tensors and builtins (loadable with ``torch.load(weights_only=True)``)."""
-    np_state = np.random.get_state(legacy=True)  # noqa: NPY002  (global RNG)
-    assert isinstance(np_state, tuple)  # legacy=True: the tuple form (MT19937)
-    name, keys, pos, has_gauss, cached = np_state
-    version, internal, gauss = random.getstate()
-    state = {
-        "torch": torch.get_rng_state(),
-        "numpy": [name, torch.from_numpy(keys.astype(np.int64)), pos, has_gauss, cached],
-        "python": [version, torch.tensor(internal, dtype=torch.int64), gauss],
-    }
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def _set_rng_state(state: Mapping[str, Any]) -> None:
-    torch.set_rng_state(state["torch"])
-    name, keys, pos, has_gauss, cached = state["numpy"]
-    np.random.set_state((name, keys.numpy().astype(np.uint32), pos, has_gauss, cached))  # noqa: NPY002
-    version, internal, gauss = state["python"]
-    random.setstate((version, tuple(int(x) for x in internal.tolist()), gauss))
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
 
 
 #: Loss terms PoseLoss reports only when the configuration has them (logged as train/loss_<name>).
@@ -164,14 +112,13 @@ class DTTDLitModule(pl.LightningModule):
         from dttd.models import PoseLoss  # imported here: the model package is optional at import
         from dttd.models.losses import CdlReference
 
+        # The loss's own keys of the config (a checkpoint from before a key existed: the
+        # default, which PoseLoss's signature holds and LossConfig reads from there).
+        own = inspect.signature(PoseLoss).parameters
         self.loss_fn = PoseLoss(
-            w=float(loss["w"]),
             cdl_weight=float(cdl["weight"]),
             cdl_reference=cast(CdlReference, str(cdl["reference"])),  # PoseLoss validates it
-            coord_weight=float(loss.get("coord_weight", 0.0)),
-            symmetry_weight=float(loss.get("symmetry_weight", 0.02)),
-            symmetry_target=str(loss.get("symmetry_target", "nearest")),
-            appearance_weight=float(loss.get("appearance_weight", 1.0)),
+            **{k: v for k, v in dict(loss).items() if k in own},
         )
         self.net: nn.Module | None = None
         self._output_checked = False  # the first forward's output is checked against the contract
@@ -189,12 +136,7 @@ class DTTDLitModule(pl.LightningModule):
         # Per evaluation set: frame ids, and (B, 12) rows per batch: R row-major, t (m).
         self._test_frames: dict[str | None, list[str]] = {}
         self._test_poses: dict[str | None, list[torch.Tensor]] = {}
-        self.nonfinite = {**NONFINITE_DEFAULTS, **dict(nonfinite or {})}
-        if self.nonfinite["action"] not in ("stop", "skip"):
-            raise ValueError(f"nonfinite_loss.action must be stop or skip: {self.nonfinite}")
-        self.nonfinite_skipped = 0  # batches skipped for a non-finite loss (whole run)
-        self._skipped_in_epoch = 0
-        self._consecutive_skipped = 0
+        self.nonfinite = NonfinitePolicy(nonfinite)
         if num_classes is not None:
             self.build(num_classes)
 
@@ -282,8 +224,8 @@ class DTTDLitModule(pl.LightningModule):
         lut[symmetric] = True
         self.register_buffer("symmetric_lut", lut, persistent=False)
         object_info = {int(k): v for k, v in getattr(dm, "object_info", {}).items()}
-        steps = int(self.hparams["loss"].get("symmetry_steps", 36))
-        table, counts = shape_symmetry_table(object_info, num_classes, steps)
+        steps = int(self.hparams["loss"].get("symmetry_steps", LossConfig.symmetry_steps))
+        table, counts = shape_symmetry_table(object_info, num_classes, steps)  # (C, K, 4, 4)
         self.register_buffer("shape_symmetry_lut", table, persistent=False)
         self.register_buffer("shape_symmetry_counts", counts, persistent=False)
         valid = torch.arange(table.shape[1])[None] < counts[:, None]  # (C, K): not padding
@@ -328,7 +270,9 @@ class DTTDLitModule(pl.LightningModule):
     def in_symmetry_warmup(self) -> bool:
         """True while training uses the shape-symmetry-aware loss (``loss.symmetry_warmup_epochs``,
         counted in optimiser steps so a fraction of an epoch works)."""
-        epochs = float(self.hparams["loss"].get("symmetry_warmup_epochs", 0.0))
+        epochs = float(
+            self.hparams["loss"].get("symmetry_warmup_epochs", LossConfig.symmetry_warmup_epochs)
+        )
         if epochs <= 0 or self._trainer is None or not self.training:
             return False
         batches = self.trainer.num_training_batches
@@ -343,8 +287,13 @@ class DTTDLitModule(pl.LightningModule):
                                 symmetry_valid=self.shape_symmetry_valid[obj_id])  # fmt: skip
         return self.loss_fn(out, batch, self.symmetric_lut[obj_id])
 
+    @property
+    def nonfinite_skipped(self) -> int:
+        """Batches skipped for a non-finite loss over the whole run (resumed runs included)."""
+        return self.nonfinite.skipped
+
     def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor | None:
-        skip = self.nonfinite["action"] == "skip"
+        skip = self.nonfinite.skips
         assert self.net is not None, "the network is built in configure_model"
         buffers = [(b, b.detach().clone()) for b in self.net.buffers()] if skip else []
         out = self(batch)
@@ -355,13 +304,15 @@ class DTTDLitModule(pl.LightningModule):
         bad = [k for k, ok in zip(keys, finite, strict=True) if not ok]  # one device sync
         if self._any_rank(bool(bad)):
             if not skip:
-                raise NonFiniteLossError(self._nonfinite_message(batch, batch_idx, parts, bad))
+                self.nonfinite.stop(batch, self._where(batch_idx), parts, bad)
             with torch.no_grad():  # leave no trace of the batch (BatchNorm running statistics)
                 for buf, saved in buffers:
                     buf.copy_(saved)
-            self._skip_batch(batch, batch_idx, parts, bad)
+            self._log_skipped(bs, 1)
+            self.nonfinite.skip(batch, self._where(batch_idx), parts, bad,
+                                self.trainer.num_training_batches)  # fmt: skip
             return None
-        self._consecutive_skipped = 0
+        self.nonfinite.passed()
         log: dict[str, Any] = dict(on_step=True, on_epoch=True, batch_size=bs, sync_dist=True)
         self.log("train/loss", parts["loss"], prog_bar=True, **log)
         self.log("train/loss_add", parts["add"], **log)
@@ -377,7 +328,6 @@ class DTTDLitModule(pl.LightningModule):
             self._log_skipped(bs)
         return parts["loss"]
 
-    # ---------------------------------------------------------------- non-finite losses
     def _any_rank(self, flag: bool) -> bool:
         """``flag`` on any process (all ranks must skip or stop together, or DDP hangs)."""
         if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
@@ -386,14 +336,9 @@ class DTTDLitModule(pl.LightningModule):
         dist.all_reduce(value, op=dist.ReduceOp.MAX)
         return bool(value.item() > 0)
 
-    def _log_skipped(self, bs: int) -> None:
-        self.log(
-            "train/nonfinite_skipped",
-            float(self.nonfinite_skipped),
-            on_step=True,
-            on_epoch=False,
-            batch_size=bs,
-        )
+    def _log_skipped(self, bs: int, pending: int = 0) -> None:
+        self.log("train/nonfinite_skipped", float(self.nonfinite.skipped + pending),
+                 on_step=True, on_epoch=False, batch_size=bs)  # fmt: skip
 
     def _where(self, batch_idx: int) -> str:
         return (
@@ -401,61 +346,17 @@ class DTTDLitModule(pl.LightningModule):
             f"batch {batch_idx})"
         )
 
-    def _nonfinite_message(self, batch, batch_idx: int, parts, bad: list[str]) -> str:
-        values = ", ".join(f"{k}={float(parts[k].detach().float().mean())}" for k in bad)
-        frames = [str(f) for f in batch.get("frame", [])]
-        obj_ids = [int(i) for i in batch["obj_id"].tolist()]
-        culprits = []
-        for i in range(len(obj_ids)):
-            for key, value in batch.items():
-                if (
-                    isinstance(value, torch.Tensor)
-                    and value.is_floating_point()
-                    and value.shape[:1] == batch["obj_id"].shape
-                    and not bool(torch.isfinite(value[i]).all())
-                ):
-                    name = frames[i] if i < len(frames) else f"#{i}"
-                    culprits.append(f"{name} obj {obj_ids[i]} ({key})")
-        inputs = f"; non-finite inputs: {culprits}" if culprits else ""
-        if not bad:
-            values = "on another process"
-        return (
-            f"non-finite training loss at {self._where(batch_idx)}: {values}; batch frames "
-            f"{frames}, obj_id {obj_ids}{inputs}. The checkpoints on disk are from before this "
-            "step. Set nonfinite_loss.action=skip to skip such batches (counted, capped)."
-        )
+    def on_train_start(self) -> None:
+        steps = int(self.hparams["optim"].get("copy_prefit_steps", 0) or 0)
+        if steps < 0:
+            raise ValueError(f"optim.copy_prefit_steps must be >= 0, got {steps}")
+        if steps and self.trainer.global_step == 0:  # a resumed run has its field already
+            from dttd.lit.prefit import run_prefit
 
-    def _skip_batch(self, batch, batch_idx: int, parts, bad: list[str]) -> None:
-        self.nonfinite_skipped += 1
-        self._skipped_in_epoch += 1
-        self._consecutive_skipped += 1
-        cfg = self.nonfinite
-        message = self._nonfinite_message(batch, batch_idx, parts, bad).split(". The ")[0]
-        rank_zero_warn(f"skipping the batch ({self.nonfinite_skipped} skipped so far): {message}")
-        self._log_skipped(int(batch["obj_id"].shape[0]))
-        batches = self.trainer.num_training_batches
-        too_many = (
-            isinstance(batches, int)
-            and batches > 0
-            and self._skipped_in_epoch > float(cfg["max_fraction"]) * batches
-        )
-        if self._consecutive_skipped > int(cfg["max_consecutive"]) or too_many:
-            limit = (
-                f"more than nonfinite_loss.max_consecutive={cfg['max_consecutive']} batches in "
-                "a row"
-                if not too_many
-                else f"{self._skipped_in_epoch} of this epoch's {batches} batches, more than "
-                f"nonfinite_loss.max_fraction={cfg['max_fraction']}"
-            )
-            raise NonFiniteLossError(
-                f"stopping: {self.nonfinite_skipped} batches skipped for a non-finite loss, "
-                f"{limit} (last at {self._where(batch_idx)}); the run has diverged or the data "
-                f"holds bad samples. Last: {message}"
-            )
-        return None
+            run_prefit(self, steps)
 
     def on_train_epoch_start(self) -> None:
-        self._skipped_in_epoch = 0
+        self.nonfinite.new_epoch()
 
     def on_train_end(self) -> None:
         if self.nonfinite_skipped:
@@ -615,84 +516,17 @@ class DTTDLitModule(pl.LightningModule):
             run_info=run_info,
             figure=figure,
         )
-        self._log_media(results, paths, key=out_dir.name)
+        log_media(self.loggers, results, paths, key=out_dir.name)
         if figure is not None:
             import matplotlib.pyplot as plt
 
             plt.close(figure)
         return {k: str(v) for k, v in paths.items()}
 
-    def _log_media(
-        self, results: Mapping[str, Any], paths: Mapping[str, Path], key: str = "test"
-    ) -> None:
-        """The per-object table and the accuracy curve to W&B (the rows just written)."""
-        from lightning.pytorch.loggers import WandbLogger
-
-        rows = per_object_rows(results)
-        for logger in self.loggers:
-            if not isinstance(logger, WandbLogger):
-                continue
-            columns = list(rows[0].keys()) if rows else []
-            logger.log_table(
-                key=f"{key}/per_object", columns=columns, data=[list(r.values()) for r in rows]
-            )
-            if "accuracy_curve" in paths:
-                logger.log_image(key=f"{key}/accuracy_curve", images=[str(paths["accuracy_curve"])])
-
     # ---------------------------------------------------------------- optimisation
     def configure_optimizers(self):
-        o = self.hparams["optim"]
         assert self.net is not None, "the network is built in configure_model"
-        lr_scale = {str(k): float(v) for k, v in (o.get("lr_scale") or {}).items()}
-        groups, unmatched = scaled_param_groups(self.net, lr_scale)
-        if unmatched:  # e.g. the CPU preset's copy classifier scale on a network without one
-            log.info("optim.lr_scale: %s is no part of %s, not applied",
-                     ", ".join(unmatched), type(self.net).__name__)  # fmt: skip
-        optimizer = torch.optim.AdamW(
-            groups,
-            lr=float(o["lr"]),
-            weight_decay=float(o["weight_decay"]),
-            betas=tuple(float(b) for b in o["betas"]),
-            fused=bool(o.get("fused", False)),
-        )
-        total = self.trainer.estimated_stepping_batches
-        if not math.isfinite(total):
-            raise ValueError("the cosine schedule needs a finite trainer.max_epochs or max_steps")
-        batches = self.trainer.num_training_batches
-        accumulate = self.trainer.accumulate_grad_batches
-        steps_per_epoch = max(1, math.ceil(batches / accumulate)) if math.isfinite(batches) else 1
-        warmup = round(float(o["warmup_epochs"]) * steps_per_epoch)
-        scheduler = WarmupCosineLR(
-            optimizer,
-            max_lr=float(o["lr"]),
-            min_lr=float(o["min_lr"]),
-            warmup_steps=min(warmup, max(0, int(total) - 1)),
-            total_steps=max(1, int(total)),
-            progress=self._time_budget_progress(str(o.get("cosine_over", "steps"))),
-        )
-        return {
-            "optimizer": optimizer,
-            "lr_scheduler": {"scheduler": scheduler, "interval": "step", "frequency": 1},
-        }
-
-    def _time_budget_progress(self, cosine_over: str):
-        """``optim.cosine_over``: ``steps`` (the paper's schedule) -> None; ``budget`` -> the
-        used fraction of ``trainer.max_time`` (Lightning's Timer, which resumes with the run),
-        or None when the run has no time limit."""
-        from lightning.pytorch.callbacks import Timer
-
-        if cosine_over not in ("steps", "budget"):
-            raise ValueError(f"optim.cosine_over must be steps or budget, got {cosine_over!r}")
-        timers = [c for c in self.trainer.callbacks if isinstance(c, Timer)]  # type: ignore[attr-defined]
-        if cosine_over == "steps" or not timers or timers[0].time_remaining() is None:
-            return None
-        timer = timers[0]
-
-        def used() -> float:
-            elapsed, left = timer.time_elapsed(), timer.time_remaining() or 0.0
-            return elapsed / max(elapsed + left, 1e-9)
-
-        return used
+        return adamw_warmup_cosine(self.net, self.hparams["optim"], self.trainer)
 
     # ---------------------------------------------------------------- checkpoint state
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
@@ -703,7 +537,7 @@ class DTTDLitModule(pl.LightningModule):
             "loss_w": float(self.loss_fn.w),
             "num_classes": self.hparams["num_classes"],
             "wandb_run_id": run_ids[0] if run_ids else None,
-            "rng": _rng_state(),
+            "rng": rng_state(),
             "nonfinite_skipped": int(self.nonfinite_skipped),
             # for dttd.inference.PosePredictor: the classes' names and how inputs were prepared
             "class_names": dict(self.class_names),
@@ -720,11 +554,11 @@ class DTTDLitModule(pl.LightningModule):
             )
         if self._trainer is not None and self.trainer.state.fn == "fit":
             # Resuming continues the run's count (a test checkpoint must not replace it).
-            self.nonfinite_skipped = int(state.get("nonfinite_skipped", 0))
+            self.nonfinite.skipped = int(state.get("nonfinite_skipped", 0))
         if "loss_w" in state:
             self.loss_fn.w = float(state["loss_w"])
         # The global RNGs drive the training data order, augmentation and dropout: restoring them
         # here (the model is built, the next epoch's data iterator not yet) continues the data
         # stream exactly as in an uninterrupted run.
         if state.get("rng") is not None:
-            _set_rng_state(state["rng"])
+            set_rng_state(state["rng"])

@@ -24,6 +24,7 @@ from dttd.utils.io import atomic_write_text
 __all__ = [
     "COLUMNS",
     "comparison_markdown",
+    "log_media",
     "per_object_rows",
     "to_builtin",
     "write_test_outputs",
@@ -206,3 +207,22 @@ def write_test_outputs(
         paths["accuracy_curve"] = out / "accuracy_curve.png"
         figure.savefig(paths["accuracy_curve"], dpi=120, bbox_inches="tight")
     return paths
+
+
+def log_media(
+    loggers: Sequence[Any], results: Mapping[str, Any], paths: Mapping[str, Path], key: str = "test"
+) -> None:
+    """The per-object table and the accuracy curve to the W&B loggers among ``loggers`` (the
+    rows just written)."""
+    from lightning.pytorch.loggers import WandbLogger
+
+    rows = per_object_rows(results)
+    for logger in loggers:
+        if not isinstance(logger, WandbLogger):
+            continue
+        columns = list(rows[0].keys()) if rows else []
+        logger.log_table(
+            key=f"{key}/per_object", columns=columns, data=[list(r.values()) for r in rows]
+        )
+        if "accuracy_curve" in paths:
+            logger.log_image(key=f"{key}/accuracy_curve", images=[str(paths["accuracy_curve"])])

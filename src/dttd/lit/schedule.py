@@ -18,15 +18,19 @@ A parameter group with an ``lr_scale`` entry follows the same curve times that f
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Mapping
 from typing import Any
 
+import torch
 from torch import Tensor, nn
 from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LRScheduler
 
-__all__ = ["WarmupCosineLR", "scaled_param_groups", "warmup_cosine"]
+__all__ = ["WarmupCosineLR", "adamw_warmup_cosine", "scaled_param_groups", "warmup_cosine"]
+
+log = logging.getLogger(__name__)
 
 
 def warmup_cosine(
@@ -125,3 +129,61 @@ class WarmupCosineLR(LRScheduler):
         """Each parameter group at the curve times its ``lr_scale`` (1 where it has none)."""
         lr = self.current()
         return [lr * float(g.get("lr_scale", 1.0)) for g in self.optimizer.param_groups]
+
+
+def adamw_warmup_cosine(net: nn.Module, o: Mapping[str, Any], trainer: Any) -> dict[str, Any]:
+    """The optimiser and schedule of a run, as Lightning's ``configure_optimizers`` returns
+    them: AdamW over :func:`scaled_param_groups` (``optim.lr_scale``), a step-wise
+    :class:`WarmupCosineLR` over the trainer's stepping batches (warm-up in epochs), its cosine
+    over the time budget too with ``optim.cosine_over=budget``. ``o``: the ``optim`` config."""
+    lr_scale = {str(k): float(v) for k, v in (o.get("lr_scale") or {}).items()}
+    groups, unmatched = scaled_param_groups(net, lr_scale)
+    if unmatched:  # e.g. the CPU preset's copy classifier scale on a network without one
+        log.info("optim.lr_scale: %s is no part of %s, not applied",
+                 ", ".join(unmatched), type(net).__name__)  # fmt: skip
+    optimizer = torch.optim.AdamW(
+        groups,
+        lr=float(o["lr"]),
+        weight_decay=float(o["weight_decay"]),
+        betas=(float(o["betas"][0]), float(o["betas"][1])),
+        fused=bool(o.get("fused", False)),
+    )
+    total = trainer.estimated_stepping_batches
+    if not math.isfinite(total):
+        raise ValueError("the cosine schedule needs a finite trainer.max_epochs or max_steps")
+    batches = trainer.num_training_batches
+    accumulate = trainer.accumulate_grad_batches
+    steps_per_epoch = max(1, math.ceil(batches / accumulate)) if math.isfinite(batches) else 1
+    warmup = round(float(o["warmup_epochs"]) * steps_per_epoch)
+    scheduler = WarmupCosineLR(
+        optimizer,
+        max_lr=float(o["lr"]),
+        min_lr=float(o["min_lr"]),
+        warmup_steps=min(warmup, max(0, int(total) - 1)),
+        total_steps=max(1, int(total)),
+        progress=time_budget_progress(trainer, str(o.get("cosine_over", "steps"))),
+    )
+    return {
+        "optimizer": optimizer,
+        "lr_scheduler": {"scheduler": scheduler, "interval": "step", "frequency": 1},
+    }
+
+
+def time_budget_progress(trainer: Any, cosine_over: str) -> Callable[[], float] | None:
+    """``optim.cosine_over``: ``steps`` (the paper's schedule) -> None; ``budget`` -> the used
+    fraction of ``trainer.max_time`` (Lightning's Timer, which resumes with the run), or None
+    when the run has no time limit."""
+    from lightning.pytorch.callbacks import Timer
+
+    if cosine_over not in ("steps", "budget"):
+        raise ValueError(f"optim.cosine_over must be steps or budget, got {cosine_over!r}")
+    timers = [c for c in trainer.callbacks if isinstance(c, Timer)]
+    if cosine_over == "steps" or not timers or timers[0].time_remaining() is None:
+        return None
+    timer = timers[0]
+
+    def used() -> float:
+        elapsed, left = timer.time_elapsed(), timer.time_remaining() or 0.0
+        return elapsed / max(elapsed + left, 1e-9)
+
+    return used

@@ -139,7 +139,7 @@ def plot_robustness_curve(rows: Sequence[Mapping[str, float]], title: str = ""):
     """ADD AUC (left) and the appearance-symmetry-aware median rotation error (right) against
     the mean depth-ADD (m) of the test scenes, the model beside the centroid + identity baseline.
 
-    ``rows``: :func:`dttd.lit.robustness.robustness_rows`. Returns the figure (Agg canvas).
+    ``rows``: :func:`dttd.jobs.robustness.robustness_rows`. Returns the figure (Agg canvas).
     """
     fig = Figure(figsize=(10, 3.8))
     FigureCanvasAgg(fig)

@@ -65,7 +65,8 @@ class DTTDNet(SymmetryCopies, nn.Module):
     point_moments: the pose heads also see the observed points' second moments
         (:func:`~dttd.geometry.point_moments`: 7 values per instance, outliers clipped). Off in
         the paper, and off in the CPU preset: a head trained on these seven numbers alone reads
-        the markers' axis better than the network, the boxes' yaw no better (README).
+        the markers' axis better than the network, the boxes' yaw no better
+        (docs/results/main_job_history.md).
     head_norm: standardise every channel of the pose heads' input (a BatchNorm without scale
         and shift, running statistics in evaluation) before the heads. Off in the paper, on in
         the CPU preset. The fused features' channels, their pooled maxima above all, have

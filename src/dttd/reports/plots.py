@@ -222,7 +222,7 @@ def load_run_model(run_dir: str | os.PathLike, num_workers: int = 0) -> tuple[to
     import yaml
     from hydra.utils import instantiate
 
-    from dttd.lit.checkpoint import load_module
+    from dttd.checkpoint import load_module
 
     run = Path(run_dir)
     module = load_module(_checkpoint(run))

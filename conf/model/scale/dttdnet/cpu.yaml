@@ -1,6 +1,7 @@
 # DTTDNet at the CPU preset (experiment=cpu): the paper's structure at reduced widths, plus the
-# rotation recipe (README, "What the main job learns"; tools/rotation_recipe.py ablates each
-# lever). Merged into `model` by every DTTDNet variant file; the variant's own keys win.
+# rotation recipe (docs/results/main_job_history.md, "What it learns and what not yet" and the
+# recipe table; tools/rotation_recipe.py ablates each lever). Merged into `model` by every
+# DTTDNet variant file; the variant's own keys win.
 rgb_base_width: 8
 psp_channels: 64
 up_channels: [32, 32, 32]
@@ -28,7 +29,7 @@ decoder_init_scale: 0.03   # the reconstruction starts object-sized: no Chamfer-
 symmetry_copies: 72        # symmetry head: pose up to the shape symmetries + which copy
 head_context: true         # the pose heads also see the pooled features (a box's yaw is global)
 head_norm: true            # standardise the heads' input per channel (a BatchNorm without affine)
-copy_classifier: appearance  # the copy from a colour field fitted to the pixels (README)
+copy_classifier: appearance  # the copy from a colour field fitted to the pixels (main_job_history)
 copy_fit_pose: gt          # the field is fitted where the pixels lie under the ground truth
 copy_points: 64            # points that vote for the copy (a marker's cap, a bottle's print)
 copy_points_eval: 128      # at test time every point votes (the vote's cost matters less there)

@@ -21,8 +21,14 @@ from lightning.pytorch.loggers import WandbLogger
 from lightning.pytorch.utilities import rank_zero_info, rank_zero_only, rank_zero_warn
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from dttd.checkpoint import (
+    CheckpointError,
+    checkpoint_run_dir,
+    load_run_config,
+    read_checkpoint,
+)
+from dttd.jobs.console import print_config_tree, print_preset, print_summary
 from dttd.lit.callbacks import AtomicCheckpointIO
-from dttd.lit.checkpoint import CheckpointError, read_checkpoint
 from dttd.lit.config import (
     ConfigError,
     EvalConfig,
@@ -34,25 +40,20 @@ from dttd.lit.disk import check_output_dir
 from dttd.lit.loggers import build_loggers, finish_loggers
 from dttd.lit.module import DTTDLitModule
 from dttd.models.contract import full_model_config, model_label
-from dttd.utils.console import print_config_tree, print_preset, print_summary
 
-__all__ = [
-    "CheckpointError",
-    "evaluate",
-    "load_run_config",
-    "read_checkpoint",
-    "train",
-]
+__all__ = ["evaluate", "train"]
 
 
 # --------------------------------------------------------------------------------------------
 # Building blocks
 # --------------------------------------------------------------------------------------------
 def _instantiate_group(node: DictConfig | None) -> list[Any]:
-    """Instantiate every ``_target_`` entry of a dict-of-objects group (callbacks, logger)."""
+    """Instantiate every ``_target_`` entry of a dict-of-objects group (callbacks, logger); an
+    entry whose factory returns None (a feature switched off by its value) is left out."""
     if not node:
         return []
-    return [instantiate(v) for v in node.values() if isinstance(v, DictConfig) and "_target_" in v]
+    built = [instantiate(v) for v in node.values() if isinstance(v, DictConfig) and "_target_" in v]
+    return [obj for obj in built if obj is not None]
 
 
 def build_datamodule(data_cfg: DictConfig) -> pl.LightningDataModule:
@@ -249,15 +250,6 @@ def train(cfg: DictConfig, extra_callbacks: Sequence[pl.Callback] = ()) -> dict[
     return summary
 
 
-def checkpoint_run_dir(ckpt_path: str | Path) -> Path | None:
-    """``<run>/checkpoints/last.ckpt`` -> ``<run>``, when ``<run>`` is a run's output directory."""
-    ckpt = Path(ckpt_path).resolve()
-    run_dir = ckpt.parent.parent
-    if ckpt.parent.name == "checkpoints" and (run_dir / "config_resolved.yaml").is_file():
-        return run_dir
-    return None
-
-
 def _continue_in_run_dir(cfg: DictConfig) -> None:
     """Point ``paths.output_dir`` at the resumed run's own directory (``resume_in_place``).
 
@@ -286,17 +278,6 @@ def _continue_in_run_dir(cfg: DictConfig) -> None:
 _MODEL_OVERRIDES = ("model", "gff", "cdl", "loss", "optim", "preset")
 #: Data keys that are part of the model's input contract: always taken from the training run.
 _INPUT_KEYS = ("num_points", "crop_size", "num_model_points")
-
-
-def load_run_config(ckpt_path: str | Path) -> DictConfig | None:
-    """The composed config saved by the training run that wrote ``ckpt_path``, if any.
-
-    ``<run>/checkpoints/x.ckpt`` -> ``<run>/.hydra/config.yaml``.
-    """
-    run_dir = Path(ckpt_path).resolve().parent.parent
-    path = run_dir / ".hydra" / "config.yaml"
-    # the saved config is a mapping, so it loads as a DictConfig
-    return cast(DictConfig, OmegaConf.load(path)) if path.is_file() else None
 
 
 def _user_overrides() -> list[str]:
@@ -389,8 +370,9 @@ def evaluate(cfg: DictConfig, overrides: Sequence[str] | None = None) -> dict[st
     output_dir, resolved = _prepare_run(cfg, EvalConfig)
     result: dict[str, Any] = {"output_dir": str(output_dir)}
     if cfg.get("frames_dir"):
-        from dttd.inference.predictor import PosePredictor, load_trained
-        from dttd.lit.predict import predict_frames
+        from dttd.checkpoint import load_trained
+        from dttd.inference.frames import predict_frames
+        from dttd.inference.predictor import PosePredictor
 
         predictor = PosePredictor.from_module(*load_trained(ckpt_path, checkpoint))
         result["predictions"] = predict_frames(

@@ -2,20 +2,33 @@
 
 ``read_checkpoint(path)`` reads a Lightning checkpoint of :class:`~dttd.lit.module.DTTDLitModule`
 with ``weights_only=True`` (a file that needs unsafe unpickling is refused, with its path) and
-checks that it is one; ``load_module(path)`` returns the trained module, built and in eval mode.
+checks that it is one; ``load_module(path)`` returns the trained module, built and in eval mode;
+``load_run_config(path)`` the composed config of the run that wrote it; ``input_settings`` how
+its network wants its inputs (points, crop size, class names), ``load_trained`` both at once.
 """
 
 from __future__ import annotations
 
 import pickle
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
+from omegaconf import DictConfig, OmegaConf
 
 from dttd.lit.config import ConfigError
 
-__all__ = ["CheckpointError", "checkpoint_num_classes", "load_module", "read_checkpoint"]
+__all__ = [
+    "CheckpointError",
+    "checkpoint_num_classes",
+    "checkpoint_run_dir",
+    "input_settings",
+    "load_module",
+    "load_run_config",
+    "load_trained",
+    "read_checkpoint",
+]
 
 
 class CheckpointError(ConfigError):
@@ -97,3 +110,58 @@ def load_module(path: str | Path, checkpoint: dict[str, Any] | None = None):
             f"{path}: the weights do not fit the network they name: {' '.join(lines[1:3])[:300]}"
         ) from None
     return module.eval()
+
+
+def checkpoint_run_dir(ckpt_path: str | Path) -> Path | None:
+    """``<run>/checkpoints/last.ckpt`` -> ``<run>``, when ``<run>`` is a run's output directory."""
+    ckpt = Path(ckpt_path).resolve()
+    run_dir = ckpt.parent.parent
+    if ckpt.parent.name == "checkpoints" and (run_dir / "config_resolved.yaml").is_file():
+        return run_dir
+    return None
+
+
+def load_run_config(ckpt_path: str | Path) -> DictConfig | None:
+    """The composed config saved by the training run that wrote ``ckpt_path``, if any.
+
+    ``<run>/checkpoints/x.ckpt`` -> ``<run>/.hydra/config.yaml``.
+    """
+    run_dir = Path(ckpt_path).resolve().parent.parent
+    path = run_dir / ".hydra" / "config.yaml"
+    # the saved config is a mapping, so it loads as a DictConfig
+    return cast(DictConfig, OmegaConf.load(path)) if path.is_file() else None
+
+
+def load_trained(
+    path: str | Path, checkpoint: dict[str, Any] | None = None
+) -> tuple[Any, dict[str, Any]]:
+    """A checkpoint's trained module (:func:`dttd.checkpoint.load_module`) and its
+    :func:`input_settings`; ``checkpoint``: the file's content when the caller has read it."""
+    checkpoint = read_checkpoint(path) if checkpoint is None else checkpoint
+    return load_module(path, checkpoint), input_settings(checkpoint, path)
+
+
+def input_settings(checkpoint: Mapping[str, Any], path: str | Path) -> dict[str, Any]:
+    """How a checkpoint's network wants its inputs: ``num_points``, ``crop_size``,
+    ``min_valid_pixels``, ``seed`` and ``class_names`` (0-based index -> name), from what the
+    training run recorded in the checkpoint, else from the run's saved config beside it."""
+    state = checkpoint.get("dttd") or {}
+    num_classes = checkpoint_num_classes(dict(checkpoint), path)
+    names = {int(k): str(v) for k, v in (state.get("class_names") or {}).items()}
+    inputs = dict(state.get("inputs") or {})
+    if not inputs:
+        cfg = load_run_config(path)
+        if cfg is None or "data" not in cfg:
+            raise CheckpointError(
+                f"{path}: the checkpoint does not record how its inputs were prepared (crop "
+                "size, points; checkpoints written before the predictor) and no run config "
+                "(.hydra/config.yaml) lies beside it"
+            )
+        data = cfg["data"]
+        inputs = {k: int(data[k]) for k in ("num_points", "crop_size", "min_valid_pixels", "seed")}
+    inputs["num_points"] = int(checkpoint["hyper_parameters"]["net"].get("num_points", 0)) or int(
+        inputs["num_points"]
+    )
+    if set(names) != set(range(num_classes)):
+        names = {k: names.get(k, f"class {k}") for k in range(num_classes)}
+    return {**inputs, "class_names": names}

@@ -91,7 +91,7 @@ def _markdown(rows: list[dict[str, float]], ckpt: str) -> str:
 
 def robustness_curve(cfg: DictConfig) -> dict[str, Any]:
     """Evaluate ``cfg.ckpt_path`` at every ``cfg.strengths``; write the curve; return its rows."""
-    from dttd.lit.run import evaluate
+    from dttd.jobs.run import evaluate
 
     validate_config(cfg, RobustnessConfig)
     strengths = [float(s) for s in cfg.strengths]

@@ -7,7 +7,7 @@ few centimetres away, or a wall metres away).
 
 CLI (composes ``conf/data/<name>.yaml``, so it measures exactly what a run of that data gets)::
 
-    python -m dttd.data.synthetic.calibrate --data synthetic_tabletop_dttd --frames 60 \\
+    python -m dttd.reports.calibrate --data synthetic_tabletop_dttd --frames 60 \\
         --out docs/results/cpu/noise_calibration
 """
 
@@ -25,10 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .generate import SyntheticConfig
-from .lidar_noise import apply_lidar_noise, depth_add
-from .objects import OBJECTS
-from .render import camera_intrinsics, render_scene, sample_scene
+from dttd.data.synthetic.generate import SyntheticConfig
+from dttd.data.synthetic.lidar_noise import apply_lidar_noise, depth_add
+from dttd.data.synthetic.objects import OBJECTS
+from dttd.data.synthetic.render import camera_intrinsics, render_scene, sample_scene
 
 __all__ = [
     "FAMILIES",
@@ -217,7 +217,7 @@ def _floats(text: str) -> list[float]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(prog="python -m dttd.data.synthetic.calibrate",
+    p = argparse.ArgumentParser(prog="python -m dttd.reports.calibrate",
                                 description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     p.add_argument("--data", default="synthetic_tabletop_dttd",
@@ -245,7 +245,7 @@ def main(argv: list[str] | None = None) -> None:
 
     from dttd.utils.io import atomic_path, atomic_write_text
 
-    command = " ".join(["python -m dttd.data.synthetic.calibrate", *(argv or sys.argv[1:])])
+    command = " ".join(["python -m dttd.reports.calibrate", *(argv or sys.argv[1:])])
     header = (
         f"# Depth-ADD calibration of `data={a.data}`\n\n"
         f"Commit {_commit()}; command: `{command}`. {a.frames} rendered scenes of the data "
