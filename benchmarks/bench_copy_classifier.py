@@ -1,10 +1,9 @@
-"""Cost of the field copy classifiers (``model.copy_classifier=texture|appearance``) per step.
+"""Cost of the appearance copy classifier (``model.copy_classifier=appearance``) per step.
 
-Each evaluates a per-class appearance field at ``B x K x P`` places (P voting points, K = 72
+It evaluates a per-class colour field at ``B x K x P`` places (P voting points, K = 72
 copies at the CPU preset), so its cost grows with P. Rows: forward + backward seconds of the
-classifier alone at the CPU preset's batch (32 instances, 18 classes; the texture classifier's
-colour width 3 + 32) for P = 32, 64, 128 (texture) and 32, 64, 128 (appearance, at its field
-width 32; ``model.copy_points``; evaluated at every one of the 72 copies, or at the copies that
+classifier alone at the CPU preset's batch (32 instances, 18 classes) for P = 32, 64, 128 (at
+its field width 32; ``model.copy_points``; evaluated at every one of the 72 copies, or at the copies that
 exist, as the network calls it) and 48 at width 64, against the reference measured in the same
 run: forward + backward of the whole CPU-preset network (m2p1, symmetry head with the shipped
 classifier) on the same
@@ -25,7 +24,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import Row, format_table, time_repeated
 from dttd.models import DTTDNet
-from dttd.models.heads import AppearanceCopyClassifier, TextureCopyClassifier
+from dttd.models.heads import AppearanceCopyClassifier
 from dttd.utils.hardware import describe_cpu
 
 B, N, CLASSES, CROP = 32, 128, 18, 48
@@ -48,7 +47,7 @@ def run(quick: bool = False) -> list[Row]:
     points = torch.randn(B, N, 3) * 0.03 + torch.tensor([0.0, 0.0, 0.8])
     choose = torch.randint(0, CROP * CROP, (B, N))
     net = _cpu_network()
-    K, D_RGB = net.symmetry_copies, net.rgb.out_channels
+    K = net.symmetry_copies
 
     def network_step():
         out = net(rgb, points, choose, obj)
@@ -58,20 +57,9 @@ def run(quick: bool = False) -> list[Row]:
     note = f"B={B}, K={K}, {describe_cpu()}, fp32, {torch.get_num_threads()} threads"
     rows = [Row("copy_classifier", "CPU-preset network step (reference)", ref, ref_iqr,
                 repeats=repeats, ratio=1.0, note=note)]  # fmt: skip
-    colours = torch.randn(B, N, 3 + D_RGB, requires_grad=True)
     R = torch.eye(3).expand(B, 3, 3)
     t = points.mean(1)
     copies = torch.eye(4).expand(B, K, 4, 4)
-    for voting in (32, 64, 128):
-        clf = TextureCopyClassifier(3 + D_RGB, CLASSES, points=voting)
-
-        def step(clf=clf):
-            clf(colours, points, R, t, copies, obj).sum().backward()
-
-        med, iqr, _ = time_repeated(step, repeats)
-        rows.append(Row("copy_classifier", f"texture classifier, {voting} voting points", med,
-                        iqr, repeats=repeats, ratio=med / ref,
-                        note="ratio = share of a network step"))  # fmt: skip
     pixels = torch.randn(B, N, 3)
     # The copies that exist: 4 for the 8 boxes of the 18 objects, all 72 for the shapes of
     # revolution (cans, bottles, fruit, markers); the classifier evaluates only those.

@@ -47,8 +47,6 @@ optim:
   cosine_over: steps        # steps | budget: also end the cosine when trainer.max_time runs out
   lr_scale: {}              # {submodule path or class name: factor}: that part at factor x the curve
   fused: false              # AdamW's fused kernel (all parameters in one pass) instead of its loop
-  ema_decay: 0.0            # > 0: validate, checkpoint and test a moving average of the weights
-  copy_prefit_steps: 0      # > 0: fit the copy classifier's colour field alone first, this many batches
 
 extras:
   print_config: true

@@ -6,7 +6,6 @@ from dttd.geometry import (
     backproject_np,
     is_rotation_np,
     matrix_to_quaternion,
-    point_moments,
     quaternion_to_matrix,
     random_rotation,
     transform_points,
@@ -71,31 +70,3 @@ def test_is_rotation_np():
     assert not is_rotation_np(np.diag([1.0, 1.0, -1.0]))
     assert not is_rotation_np(2 * np.eye(3))
     assert not is_rotation_np(np.full((3, 3), np.nan))
-
-
-def test_point_moments_turn_with_the_points_and_ignore_far_outliers():
-    gen = torch.Generator().manual_seed(0)
-    box = (torch.rand(2, 200, 3, generator=gen) - 0.5) * torch.tensor([0.12, 0.04, 0.02])
-    m = point_moments(box + torch.tensor([0.1, 0.0, 0.8]))
-    assert m.shape == (2, 7)
-    iu = torch.triu_indices(3, 3)
-
-    def cov_of(m):
-        C = torch.zeros(m.shape[0], 3, 3)
-        C[:, iu[0], iu[1]] = m[:, :6]
-        return C + C.triu(1).transpose(1, 2)
-
-    R = random_rotation(2, generator=gen)
-    turned = point_moments(box @ R.transpose(1, 2))
-    # The median is taken per axis, so the moments turn with the points up to sampling noise.
-    err = (cov_of(turned) - R @ cov_of(m) @ R.transpose(1, 2)).abs().max()
-    assert err < 0.02, err
-    assert torch.allclose(turned[:, 6], m[:, 6], rtol=0.02)  # the size does not turn
-    # 5 % of the points 0.5 m behind the object (mixed border pixels): the long axis stays.
-    far = box.clone()
-    far[:, :10] += torch.tensor([0.0, 0.0, 0.5])
-    axis = torch.linalg.eigh(cov_of(point_moments(far))).eigenvectors[..., -1]
-    assert (axis[:, 0].abs() > 0.95).all()
-    plain = far - far.mean(1, keepdim=True)
-    axis_plain = torch.linalg.eigh(plain.transpose(1, 2) @ plain).eigenvectors[..., -1]
-    assert (axis_plain[:, 2].abs() > 0.95).all()  # unclipped, the outliers would set it

@@ -7,11 +7,18 @@ so the installed package of the checkout does not leak in):
    choice (with ``data.root`` set, so the real sources compose without their environment), and
    the resolved ``model`` node for every preset x DTTDNet variant setting (m2p1, m8p4, m8p4+GFF,
    m2p1 with cdl=none), compared key by key;
-2. ``--run``: ``src/train.py experiment=tiny logger=none seed=S`` on one shared generated data
-   directory, and the pooled test figures of the two runs compared (deterministic on CPU:
-   identical figures mean identical training).
+2. ``--run``: ``src/train.py experiment=tiny logger=none seed=S`` (plus ``--set`` overrides,
+   e.g. ``trainer.max_epochs=60`` for a few hundred steps) on one shared generated data
+   directory, one thread and torch's native kernels (bit-for-bit deterministic on CPU), and
+   the two runs' whole ``test/metrics.json`` blocks compared to the last digit (pooled, per
+   object, per family);
+3. ``--inference`` (with ``--run``): each revision's own run checkpoint exported to ONNX
+   (``python -m dttd.export``) and run by ``PosePredictor`` from the checkpoint (torch) and
+   from the ONNX file over the run's test frames: every pose of the two revisions compared,
+   bit for bit.
 
-    .venv/bin/python tools/compare_revisions.py 8becf18 HEAD --configs --run
+    .venv/bin/python tools/compare_revisions.py 8becf18 HEAD --configs --run --inference \
+        --set trainer.max_epochs=60
 """
 
 from __future__ import annotations
@@ -28,6 +35,26 @@ ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ("cpu", "ablation_cpu", "tiny", "paper")
 DATA = ("synthetic", "synthetic_tabletop", "dttd_mobile", "ycb_video")
 FIGURES = ("add_auc", "adds_auc", "rot_err_median", "trans_err_median", "count")
+
+#: Run in each revision: its predictor over a DTTD-Mobile-layout split, from the checkpoint
+#: (torch) and from the ONNX file; prints {route: {frame: [pose entries]}} as JSON.
+_PREDICT = """
+import json, sys
+from pathlib import Path
+from dttd import PosePredictor
+try:
+    from dttd.inference.frames import predict_frames
+except ImportError:  # before the inference package held it
+    from dttd.lit.predict import predict_frames
+ckpt, onnx, root, split, out = sys.argv[1:6]
+routes = {"torch": PosePredictor.from_checkpoint(ckpt), "onnx": PosePredictor.from_onnx(onnx)}
+result = {}
+for name, predictor in routes.items():
+    done = predict_frames(predictor, frames_dir=root, frames_list=Path(root) / "config" / split,
+                          output_dir=Path(out) / name, overlays=False)
+    result[name] = done["results"]
+print(json.dumps(result))
+"""
 
 _COMPOSE = """
 import json, sys
@@ -49,7 +76,10 @@ print(json.dumps(out))
 
 
 def _env(tree: Path) -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": str(tree / "src")}
+    # One thread: multi-threaded kernels reduce in varying order, so seeded runs of the same
+    # code would differ in the last digits.
+    return {**os.environ, "PYTHONPATH": str(tree / "src"), "OMP_NUM_THREADS": "1",
+            "WANDB_MODE": "offline"}  # fmt: skip
 
 
 def composed(tree: Path) -> dict:
@@ -65,11 +95,52 @@ def composed(tree: Path) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def tiny_run(tree: Path, out: Path, data_dir: Path, seed: int) -> dict:
+def tiny_run(tree: Path, out: Path, data_dir: Path, seed: int, extra: list[str]) -> dict:
+    """The tree's ``src/train.py`` at the tiny preset; its ``test/metrics.json`` without the
+    ``run`` block (paths, the revision's own config keys)."""
     args = [sys.executable, "src/train.py", "experiment=tiny", "logger=none", f"seed={seed}",
-            f"paths.data_dir={data_dir}", f"hydra.run.dir={out}"]  # fmt: skip
+            f"paths.data_dir={data_dir}", f"hydra.run.dir={out}", *extra]  # fmt: skip
     subprocess.run(args, cwd=tree, env=_env(tree), check=True, capture_output=True)
-    return json.loads((out / "test" / "metrics.json").read_text())["all"]
+    metrics = json.loads((out / "test" / "metrics.json").read_text())
+    metrics.pop("run", None)
+    return metrics
+
+
+def inference(tree: Path, run: Path, data_dir: Path) -> dict:
+    """The tree's predictor poses (torch and ONNX) on its own run's test frames."""
+    ckpt = run / "checkpoints" / "best.ckpt"
+    onnx = run / "export" / "best.onnx"
+    subprocess.run([sys.executable, "-m", "dttd.export", f"ckpt_path={ckpt}", "format=onnx",
+                    f"output={onnx}"], cwd=tree, env=_env(tree), check=True,
+                   capture_output=True)  # fmt: skip
+    # Every generated dataset the run used (the main split's and the extra sets'), the same
+    # data for both revisions.
+    roots = sorted(
+        p for p in data_dir.glob("synthetic-*") if (p / "config" / "test_data_list.txt").is_file()
+    )
+    result: dict = {"torch": {}, "onnx": {}}
+    for root in roots:
+        proc = subprocess.run([sys.executable, "-c", _PREDICT, str(ckpt), str(onnx), str(root),
+                               "test_data_list.txt", str(run / "predict" / root.name)], cwd=tree,
+                              env=_env(tree), check=True, capture_output=True, text=True)  # fmt: skip
+        poses = json.loads(proc.stdout.strip().splitlines()[-1])
+        for route in result:
+            result[route][root.name] = poses[route]
+    return result
+
+
+def _flatten(value, prefix: str = "") -> dict[str, object]:
+    if isinstance(value, dict):
+        out: dict[str, object] = {}
+        for k, v in value.items():
+            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    if isinstance(value, list):
+        out = {}
+        for i, v in enumerate(value):
+            out.update(_flatten(v, f"{prefix}[{i}]"))
+        return out
+    return {prefix: value}
 
 
 def main() -> int:
@@ -78,7 +149,9 @@ def main() -> int:
     ap.add_argument("new")
     ap.add_argument("--configs", action="store_true")
     ap.add_argument("--run", action="store_true")
+    ap.add_argument("--inference", action="store_true")
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--set", nargs="*", default=[], help="Hydra overrides of the run")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="dttd-compare-"))
     trees = {}
@@ -99,12 +172,27 @@ def main() -> int:
             same &= not differ
         if args.run:
             data = work / "data"
-            a = tiny_run(trees["old"], work / "run-old", data, args.seed)
-            b = tiny_run(trees["new"], work / "run-new", data, args.seed)
-            print(f"{'figure':<20} {args.old:>16} {args.new:>16}")
+            a = tiny_run(trees["old"], work / "run-old", data, args.seed, args.set)
+            b = tiny_run(trees["new"], work / "run-new", data, args.seed, args.set)
+            print(f"{'figure (pooled)':<20} {args.old:>18} {args.new:>18}")
             for key in FIGURES:
-                print(f"{key:<20} {a.get(key)!s:>16} {b.get(key)!s:>16}")
-            same &= all(a.get(k) == b.get(k) for k in FIGURES)
+                print(f"{key:<20} {a['all'].get(key)!s:>18} {b['all'].get(key)!s:>18}")
+            fa, fb = _flatten(a), _flatten(b)
+            differ = sorted(k for k in set(fa) | set(fb) if fa.get(k) != fb.get(k))
+            print(f"test/metrics.json: {len(fa)} values compared, {len(differ)} differ"
+                  + (f" (first: {differ[:5]})" if differ else ""))  # fmt: skip
+            same &= not differ
+        if args.run and args.inference:
+            pa = inference(trees["old"], work / "run-old", data)
+            pb = inference(trees["new"], work / "run-new", data)
+            for route in ("torch", "onnx"):
+                fa, fb = _flatten(pa[route]), _flatten(pb[route])
+                differ = sorted(k for k in set(fa) | set(fb) if fa.get(k) != fb.get(k))
+                print(
+                    f"predictor poses ({route}): {len(fa)} values compared, "
+                    f"{len(differ)} differ" + (f" (first: {differ[:3]})" if differ else "")
+                )
+                same &= not differ
     finally:
         for tree in trees.values():
             subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT)

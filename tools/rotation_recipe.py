@@ -49,18 +49,17 @@ LEVERS = [
     "model.decoder_init_scale=0.03",
     "optim.decay_margin=1e-6",
 ]
-#: The variants measured for the README (in this order), each the main job plus overrides.
+#: The variants measured (docs/results/main_job_history.md, in this order), each the main job
+#: plus overrides. Variants whose lever left the code (``levers+coords``: the coordinate head;
+#: ``recipe+texture_copy``; ``recipe+point_moments``) ran at commit d59cd50 and before.
 #: ``recipe`` is the CPU preset as shipped (conf/experiment/cpu.yaml).
 VARIANTS: dict[str, list[str]] = {
     "paper": PAPER,
     "levers+sym_warmup3": PAPER + LEVERS + ["loss.symmetry_warmup_epochs=3"],
-    "levers+coords": PAPER + LEVERS + ["model.coordinate_head=true", "loss.coord_weight=1"],
     "levers+sym_loss": PAPER + LEVERS + ["loss.symmetry_warmup_epochs=8"],
     "recipe+sym_weight0.3": ["loss.symmetry_weight=0.3"],
-    "recipe+texture_copy": ["model.copy_classifier=texture"],
     "recipe-head_context": ["model.head_context=false"],
     "recipe-budget": ["trainer.max_epochs=8", "optim.cosine_over=steps"],
-    "recipe+point_moments": ["model.point_moments=true"],
     "recipe-head_norm": ["model.head_norm=false"],
     "recipe-appearance_copy": ["model.copy_classifier=pooled"],
     "recipe-fit_gt-copy64": ["model.copy_fit_pose=raw", "model.copy_points=32"],

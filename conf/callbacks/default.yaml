@@ -20,9 +20,6 @@ last_checkpoint:            # last.ckpt: the state after every epoch (resume fro
   save_last: false
   every_n_epochs: 1
   enable_version_counter: false
-weight_ema:                 # the weights' moving average (optim.ema_decay; 0: none)
-  _target_: dttd.lit.callbacks.weight_ema
-  decay: ${optim.ema_decay}
 decay:
   _target_: dttd.lit.callbacks.DenseFusionDecay
   margin: ${optim.decay_margin}

@@ -1,7 +1,7 @@
 # @package _global_
 # `make ablation SCALE=smoke`: every sweep of sweeps/ with one seed and a few dozen optimiser
 # steps on a small DTTD-like tabletop set, to check the whole pipeline (jobs, tables, figures)
-# in under 30 minutes on 2 cores. Nothing is learnt at this length: its tables are not results.
+# in a few minutes per sweep. Nothing is learnt at this length: its tables are not results.
 defaults:
   - ablation_cpu
   - _self_

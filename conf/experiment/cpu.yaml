@@ -1,10 +1,10 @@
 # @package _global_
 # CPU scale preset (the DEFAULT): the paper's structure (every variant, GFF, every CDL
-# reference) at reduced widths and point counts, sized so the main job (`make train`) trains and
-# tests on a 2-core laptop in about 15 minutes. Figures are therefore not the paper's.
-# The main job's variant is m2p1: on 2 cores it sees about 2.5x more samples in the time budget
-# than m8p4 (benchmarks/bench_model.py measures both). Any variant runs
-# at this preset with `model=...` on the command line, which takes precedence over this default.
+# reference) at reduced widths and point counts, sized so that the main job (`make train`)
+# trains and tests on a 2-core laptop within its 13-minute budget. Figures are therefore not the
+# paper's. The main job's variant is m2p1, the cheapest per sample that fuses both ways, so that
+# the budget buys the most samples (benchmarks/bench_models.py measures each variant). Any
+# variant runs at this preset with `model=...` on the command line.
 defaults:
   - override /model: m2p1
 
@@ -47,8 +47,8 @@ optim:
   # is below this: the release's 0.013 m is far below what this scale reaches.
   refine_margin: 0.05
   # The appearance copy classifier's colour field is a small regression of its own (the
-  # pixels' colours at their ground-truth object coordinates) and learns too slowly at the
-  # network's rate; at 30x the copy is told right far more often (docs/results/main_job_history.md, the recipe table).
+  # pixels' colours at their ground-truth object coordinates) that learns too slowly at the
+  # network's rate (docs/results/main_job_history.md, the recipe table).
   # (A network without that classifier, e.g. DenseFusion's pooled one, trains as before; the
   # run's log says the scale was not applied.)
   lr_scale:

@@ -5,7 +5,7 @@
 # in the paper's comparison); it trains once optim.refine_margin is reached.
 defaults:
   - DenseFusion_schema      # every constructor argument a typed key (dttd.lit.config)
-  - optional scale/densefusion@_here_: ${experiment}
+  - scale/densefusion@_here_: ${experiment}
   - override /cdl@_global_.cdl: none
   - _self_
 

@@ -4,7 +4,7 @@
 # The decoder is built only when a Chamfer loss uses it (cdl=none: no decoder).
 defaults:
   - DTTDNet_schema          # every constructor argument a typed key (dttd.lit.config)
-  - optional scale/dttdnet@_here_: ${experiment}
+  - scale/dttdnet@_here_: ${experiment}
   - _self_
 
 _target_: dttd.models.DTTDNet

@@ -19,7 +19,6 @@ __all__ = [
     "is_rotation_np",
     "lower_median",
     "matrix_to_quaternion",
-    "point_moments",
     "pose_matrix_np",
     "quaternion_to_matrix",
     "random_rotation",
@@ -121,26 +120,6 @@ def lower_median(x: torch.Tensor, dim: int = 1) -> torch.Tensor:
     even count), computed by a sort so that it exports to ONNX, which has no median operator."""
     n = x.shape[dim]
     return x.sort(dim=dim).values.narrow(dim, (n - 1) // 2, 1)
-
-
-def point_moments(points: torch.Tensor, clip: float = 2.5) -> torch.Tensor:
-    """Second moments of each point set about its median: ``(B, N, 3)`` metres -> ``(B, 7)``.
-
-    The six upper-triangle entries of the covariance divided by its trace (the shape and
-    orientation of the visible surface, what principal axes give), then the root of the trace in
-    decimetres (its size). Before the covariance each point's offset from the median is shortened
-    to at most ``clip`` times the median offset length, so that a few background points far
-    behind the object (a LiDAR's mixed border pixels) cannot turn the axes.
-    """
-    offset = points - lower_median(points, 1)  # (B, N, 3)
-    length = offset.norm(dim=-1, keepdim=True)  # (B, N, 1)
-    limit = clip * lower_median(length, 1)
-    offset = offset * (limit / length.clamp_min(1e-9)).clamp(max=1.0)
-    cov = offset.transpose(1, 2) @ offset / points.shape[1]  # (B, 3, 3), m^2
-    trace = cov.diagonal(dim1=1, dim2=2).sum(-1)  # (B,)
-    iu = torch.triu_indices(3, 3, device=points.device)
-    shape = cov[:, iu[0], iu[1]] / trace.clamp_min(1e-12)[:, None]
-    return torch.cat([shape, 10.0 * trace.sqrt()[:, None]], dim=-1)
 
 
 def random_rotation(

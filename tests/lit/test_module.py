@@ -283,3 +283,23 @@ def test_a_time_limited_run_with_the_budget_cosine_ends_annealed(tiny_cfg, tmp_p
     assert ckpt["epoch"] < 900  # the time limit stopped it
     lr = ckpt["optimizer_states"][0]["param_groups"][0]["lr"]
     assert lr < 1e-4, lr  # the step schedule would still be near 1e-3 here
+
+
+def test_a_checkpoint_of_an_earlier_version_with_retired_levers_off_still_evaluates(
+    tiny_cfg, tmp_path
+):
+    """A checkpoint whose recorded network has arguments this version dropped (at their off
+    value) evaluates to the same figures; one that used a dropped lever is refused by name."""
+    from dttd.checkpoint import CheckpointError
+
+    run = train(tiny_cfg("trainer.max_epochs=1", output_dir=tmp_path / "run"))
+    ckpt = torch.load(run["best_ckpt"], weights_only=False)
+    for value, name in ((False, "off.ckpt"), (True, "on.ckpt")):
+        ckpt["hyper_parameters"]["net"]["point_moments"] = value
+        torch.save(ckpt, tmp_path / name)
+    ev = evaluate(tiny_cfg(f"ckpt_path={tmp_path / 'off.ckpt'}", name="eval",
+                           output_dir=tmp_path / "ev"))  # fmt: skip
+    assert ev["metrics"]["test/add_auc"] == pytest.approx(run["metrics"]["test/add_auc"])
+    with pytest.raises(CheckpointError, match=r"model.point_moments=True.*d59cd50"):
+        evaluate(tiny_cfg(f"ckpt_path={tmp_path / 'on.ckpt'}", name="eval",
+                          output_dir=tmp_path / "ev2"))  # fmt: skip

@@ -171,24 +171,6 @@ def test_nearest_symmetric_target_against_brute_force(make_batch):
     torch.testing.assert_close(t_t, t_k[idx, best])
 
 
-def test_coordinate_loss_targets_the_object_frame(make_batch):
-    from dttd.models.losses import coordinate_loss
-
-    b = make_batch(B=2, M=200, N=30)
-    local = (b["points"] - b["t"][:, None]) @ b["R"]  # the points in the object frame
-    # A perfect prediction of the nearest model points: zero; shifted by 5 cm: about 5 cm.
-    from dttd.models.losses import nearest_indices
-
-    nn = nearest_indices(local, b["model_points"])
-    exact = b["model_points"].gather(1, nn[..., None].expand(-1, -1, 3))
-    mp, pts, R, t = b["model_points"], b["points"], b["R"], b["t"]
-    assert float(coordinate_loss(exact, pts, R, t, mp)) < 1e-10
-    # Huber per coordinate, divided by its threshold (1 cm): a 5 cm error on every coordinate
-    # costs 5 cm - 0.5 cm.
-    shifted = exact + 0.05
-    assert float(coordinate_loss(shifted, pts, R, t, mp)) == pytest.approx(0.05 - 0.005, rel=1e-4)
-
-
 def test_six_d_head_outputs_rotations():
     from dttd.models.heads import rotation_from_6d
 

@@ -89,24 +89,6 @@ def test_head_context_gives_every_point_its_instances_pooled_features(tiny, make
     assert not torch.allclose(mean[0], mean[1])  # each instance its own context
 
 
-def test_point_moments_reach_every_point_of_the_heads(tiny, make_batch):
-    from dttd.geometry import point_moments
-
-    net = DTTDNet(
-        NUM_CLASSES, num_points=48, modality_layers=1, pointwise_layers=1, head_context=True,
-        point_moments=True, **tiny,
-    ).eval()  # fmt: skip
-    seen = {}
-    net.heads.register_forward_pre_hook(lambda m, args: seen.update(x=args[0]))
-    b = make_batch(B=3)
-    with torch.no_grad():
-        _forward(net, b)
-    moments = seen["x"][..., -7:]
-    assert seen["x"].shape[-1] == 3 * (2 * 16 + 32) + 7
-    expected = point_moments(b["points"].float())[:, None].expand_as(moments)
-    torch.testing.assert_close(moments, expected)
-
-
 def test_head_norm_standardises_the_heads_input_and_keeps_instances_apart_in_eval(tiny, make_batch):
     net = DTTDNet(
         NUM_CLASSES, num_points=48, modality_layers=1, pointwise_layers=1, head_context=True,
@@ -248,3 +230,16 @@ def test_encoder_layer_matches_torch_transformer_layer():
     ours.train()
     a, b = ours(x)[0], ours(x)[0]
     assert not torch.allclose(a, b)  # dropout is active in training
+
+
+def test_checkpoint_configs_of_retired_levers_load_when_off_and_are_refused_when_on():
+    from dttd.models.dttdnet import drop_retired_args
+
+    old = {"_target_": "dttd.models.DTTDNet", "num_points": 16, "point_moments": False,
+           "coordinate_head": False, "copy_cnn_width": 0, "copy_classifier": "appearance"}  # fmt: skip
+    assert drop_retired_args(old) == {"_target_": "dttd.models.DTTDNet", "num_points": 16,
+                                      "copy_classifier": "appearance"}  # fmt: skip
+    with pytest.raises(ValueError, match=r"model.point_moments=True.*git checkout d59cd50"):
+        drop_retired_args({**old, "point_moments": True})
+    with pytest.raises(ValueError, match=r"model.copy_classifier='texture'.*d59cd50"):
+        drop_retired_args({**old, "copy_classifier": "texture"})

@@ -77,6 +77,14 @@ VALIDATE_ERRORS = [
     ("appended unknown data key", "+data.batchsize=2", ["data.batchsize", "batch_size"]),
     ("wrong type, data int", "data.batch_size=abc", ["data.batch_size", "abc"]),
     ("wrong type, top-level gff", "+gff=maybe", ["gff", "maybe"]),
+    # values of the right type out of their range (dttd.lit.config.VALUE_RANGES)
+    ("batch size 0", "data.batch_size=0", ["data.batch_size=0", "integer >= 1"]),
+    ("negative learning rate", "optim.lr=-1", ["optim.lr=-1", "> 0"]),
+    ("no points", "model.num_points=0", ["model.num_points=0", ">= 1"]),
+    ("epochs not a number", "trainer.max_epochs=abc", ["trainer.max_epochs='abc'", "integer"]),
+    ("crop size not a multiple of 8", "data.crop_size=7", ["data.crop_size=7", "multiple of 8"]),
+    ("learning-rate scale 0", "+optim.lr_scale.AppearanceCopyClassifier=0",
+     ["optim.lr_scale", "> 0"]),
 ]  # fmt: skip
 
 

@@ -257,8 +257,54 @@ d = Path(sys.argv[1])
 start = time.time()
 time.sleep(float(sys.argv[2]))
 (d / "span.json").write_text(json.dumps([start, time.time(), os.environ.get("OMP_NUM_THREADS")]))
+(d / "gpu.txt").write_text(os.environ.get("CUDA_VISIBLE_DEVICES", "<unset>"))
 (d / "test" / "metrics.json").write_text(json.dumps({"all": {}}))
 """
+
+
+def test_each_local_worker_runs_its_jobs_on_its_own_gpu(tmp_path, monkeypatch):
+    """Four jobs, two workers, ``--gpus 3,5``: every job sees exactly one of the two GPUs, both
+    are used, the two jobs that run at once see different ones, and each job's record says
+    which it had."""
+    from dttd.reports import sweep
+
+    script = tmp_path / "fake_train.py"
+    script.write_text(_FAKE_TRAIN)
+    monkeypatch.setattr(sweep, "launch_command",
+                        lambda job, d, runtime: [sys.executable, str(script), str(d), "0.8"])  # fmt: skip
+    monkeypatch.setattr(sweep, "usable_cores", lambda: 4)
+    monkeypatch.setattr(sweep, "generate_missing_datasets", lambda jobs, data_dir, echo: [])
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "0,1,2,3,4,5")
+    jobs = [Job("a", f"r{i}", (), "0", (f"x={i}",), f"k{i}") for i in range(4)]
+    plan = plan_run(jobs, {}, tmp_path, "cpu", tmp_path, workers=2)
+    lines: list[str] = []
+    options = RunOptions(workers=2, timeout=60, gpus=sweep.parse_gpus("3,5"))
+    results = sweep.run_jobs(plan, tmp_path, options, lines.append)
+    assert all(status.state == "done" for status in results.values())
+    seen = {k: (tmp_path / "jobs" / k / "gpu.txt").read_text() for k in results}
+    assert set(seen.values()) == {"3", "5"}
+    spans = {k: json.loads((tmp_path / "jobs" / k / "span.json").read_text()) for k in results}
+    for a in results:
+        for b in results:
+            overlap = max(spans[a][0], spans[b][0]) < min(spans[a][1], spans[b][1])
+            if a < b and overlap:
+                assert seen[a] != seen[b], (a, b)  # jobs side by side never share a GPU
+    records = {k: json.loads((tmp_path / "jobs" / k / "job.json").read_text()) for k in results}
+    assert {k: r["gpu"] for k, r in records.items()} == seen
+    assert "worker 0 -> CUDA_VISIBLE_DEVICES=3, worker 1 -> CUDA_VISIBLE_DEVICES=5" in lines[0]
+
+
+def test_gpu_lists_are_checked_and_visible_gpus_follow_the_environment(monkeypatch):
+    from dttd.reports.sweep import parse_gpus, visible_gpus
+
+    assert parse_gpus("0, 2") == ("0", "2")
+    for bad in ("", "0,0", "a", "0,-1"):
+        with pytest.raises(ValueError, match="--gpus"):
+            parse_gpus(bad)
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "4,7")
+    assert visible_gpus() == ("4", "7")
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "")
+    assert visible_gpus() == ()
 
 
 def test_local_workers_run_jobs_at_once_with_a_share_of_the_cores_each(tmp_path, monkeypatch):

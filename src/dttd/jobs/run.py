@@ -39,7 +39,7 @@ from dttd.lit.config import (
 from dttd.lit.disk import check_output_dir
 from dttd.lit.loggers import build_loggers, finish_loggers
 from dttd.lit.module import DTTDLitModule
-from dttd.models.contract import full_model_config, model_label
+from dttd.models.contract import full_model_config, model_label, without_retired_args
 
 __all__ = ["evaluate", "train"]
 
@@ -83,7 +83,11 @@ def check_resume_config(
     ``resolved``: ``cfg`` already resolved (:func:`resolved_container`), when the caller has it."""
     trained = checkpoint["hyper_parameters"]
     asked = _module_kwargs(resolved if resolved is not None else resolved_container(cfg))
-    net_diff = _diff(trained["net"], asked["net"])
+    try:
+        trained_net = without_retired_args(trained["net"])  # an earlier version's checkpoint
+    except ValueError as err:
+        raise CheckpointError(f"{path}: {err}") from None
+    net_diff = _diff(trained_net, asked["net"])
     if net_diff:
         raise CheckpointError(
             f"{path}: the checkpoint is a {model_label(trained['net'])} network but this run "
@@ -300,6 +304,12 @@ def merge_eval_config(cfg: DictConfig, run_cfg: DictConfig, overrides: Sequence[
 
     Raises ``ConfigError`` if an override asks for a different model than the checkpoint's.
     """
+    run_cfg = run_cfg.copy()
+    with open_dict(run_cfg):  # a run of an earlier version: the arguments its network dropped
+        try:
+            run_cfg.model = OmegaConf.create(without_retired_args(_plain_dict(run_cfg.model)))
+        except ValueError as err:
+            raise ConfigError(f"the checkpoint's network: {err}") from None
     model_overrides = [o for o in overrides if _override_key(o).split(".")[0] in _MODEL_OVERRIDES]
     if model_overrides:
         probe = cfg.copy()  # the asked model in the run's own context (its cdl: the decoder)
@@ -335,7 +345,9 @@ def merge_eval_config(cfg: DictConfig, run_cfg: DictConfig, overrides: Sequence[
                 if key.split(".", 1)[1] in _INPUT_KEYS:
                     raise ConfigError(f"{key} is fixed by the checkpoint's training config")
                 OmegaConf.update(merged, key, OmegaConf.from_dotlist([f"v={value}"]).v, merge=True)
-        for key in ("train", "test", "test_ckpt"):
+        # Training-only parts: an evaluation builds no callbacks (and a run of an earlier
+        # version may name callbacks this one no longer has).
+        for key in ("train", "test", "test_ckpt", "callbacks"):
             merged.pop(key, None)
     return merged
 
@@ -350,17 +362,21 @@ def evaluate(cfg: DictConfig, overrides: Sequence[str] | None = None) -> dict[st
         raise ConfigError(f"ckpt_path={ckpt_path!r}: give the checkpoint of a training run")
     checkpoint = read_checkpoint(ckpt_path)
     hparams = checkpoint["hyper_parameters"]
+    try:
+        recorded_net = without_retired_args(hparams["net"])  # an earlier version's checkpoint
+    except ValueError as err:
+        raise CheckpointError(f"{ckpt_path}: {err}") from None
     run_cfg = load_run_config(ckpt_path)
     if run_cfg is None:
         # No saved run config next to the checkpoint: its hyperparameters define the model.
         with open_dict(cfg):
-            cfg.model = OmegaConf.create(full_model_config(hparams["net"]))
+            cfg.model = OmegaConf.create(full_model_config(recorded_net))
             cfg.data.num_points = hparams["net"]["num_points"]
     else:
         cfg = merge_eval_config(
             cfg, run_cfg, _user_overrides() if overrides is None else list(overrides)
         )
-        trained_net = full_model_config(hparams["net"])
+        trained_net = full_model_config(recorded_net)
         composed = full_model_config(_plain_dict(cfg.model))
         if composed != trained_net:
             raise ConfigError(

@@ -24,8 +24,6 @@ __all__ = [
     "LearningCurve",
     "RefineStart",
     "TextProgress",
-    "WeightEMA",
-    "weight_ema",
 ]
 
 
@@ -95,125 +93,6 @@ class DenseFusionDecay(pl.Callback):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.margin = float(state_dict["margin"])
         self.decay_epochs = list(state_dict["decay_epochs"])
-
-
-class WeightEMA(pl.Callback):
-    """An exponential moving average of the network's weights, used wherever the run is judged.
-
-    After every optimiser step ``avg <- avg + (1 - d) (w - avg)`` over ``pl_module.net``'s
-    parameters, with ``d = min(decay, (1 + n) / (warmup + n))`` after ``n`` updates: the average
-    starts as a short window (the first steps' random weights do not linger) and widens to about
-    ``1 / (1 - decay)`` steps. Validation (so the learning curve and ``best.ckpt``'s choice) runs
-    on the average; every saved checkpoint's ``state_dict`` holds it, so evaluation, prediction
-    and export read the averaged model like any other; the test stage after training uses it.
-    The raw weights go on training: a checkpoint keeps them under ``ema_raw_parameters`` with the
-    update count (this callback's state), so a resumed run averages as an uninterrupted one.
-    Buffers (BatchNorm statistics, lookup tables filled from the data) are the network's own:
-    they are not learnt by the optimiser, so not averaged.
-    """
-
-    def __init__(self, decay: float = 0.995, warmup: float = 10.0) -> None:
-        if not 0.0 < decay < 1.0:
-            raise ValueError(f"optim.ema_decay must be in (0, 1) (0 switches it off), got {decay}")
-        if warmup < 1.0:
-            raise ValueError(f"the EMA's warm-up must be >= 1 update, got {warmup}")
-        self.decay, self.warmup = float(decay), float(warmup)
-        self.updates = 0
-        self._last_step = -1
-        self._average: list[torch.Tensor] | None = None
-        self._swapped = False
-
-    @property
-    def state_key(self) -> str:
-        return "WeightEMA"
-
-    @staticmethod
-    def _named(pl_module: pl.LightningModule) -> list[tuple[str, torch.nn.Parameter]]:
-        net = getattr(pl_module, "net", pl_module)
-        prefix = "net." if net is not pl_module else ""
-        return [(prefix + name, p) for name, p in net.named_parameters()]
-
-    def _params(self, pl_module: pl.LightningModule) -> list[torch.Tensor]:
-        return [p.data for _, p in self._named(pl_module)]
-
-    def on_fit_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-        if self._average is None:  # not restored from a checkpoint
-            self._average = [p.clone() for p in self._params(pl_module)]
-        self._last_step = trainer.global_step
-
-    @torch.no_grad()
-    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        if trainer.global_step == self._last_step or self._average is None:
-            return  # no optimiser step (a skipped batch, gradient accumulation)
-        self._last_step = trainer.global_step
-        d = min(self.decay, (1.0 + self.updates) / (self.warmup + self.updates))
-        torch._foreach_lerp_(self._average, self._params(pl_module), 1.0 - d)
-        self.updates += 1
-
-    @torch.no_grad()
-    def _swap(self, pl_module: pl.LightningModule) -> None:
-        assert self._average is not None
-        current = self._params(pl_module)
-        held = [p.clone() for p in current]
-        torch._foreach_copy_(current, self._average)
-        torch._foreach_copy_(self._average, held)
-        self._swapped = not self._swapped
-
-    def on_validation_epoch_start(self, trainer, pl_module) -> None:
-        if self._average is not None and not self._swapped:
-            self._swap(pl_module)
-
-    def on_validation_epoch_end(self, trainer, pl_module) -> None:
-        if self._swapped:
-            self._swap(pl_module)
-
-    def on_train_end(self, trainer, pl_module) -> None:
-        """The model leaves training as its average (what the checkpoints hold)."""
-        if self._average is not None and not self._swapped:
-            self._swap(pl_module)
-
-    def on_save_checkpoint(self, trainer, pl_module, checkpoint: dict[str, Any]) -> None:
-        if self._average is None:
-            return
-        state = checkpoint["state_dict"]
-        raw, average = {}, {}
-        for (name, p), avg in zip(self._named(pl_module), self._average):
-            ours, other = (avg, p.data) if not self._swapped else (p.data, avg)
-            average[name], raw[name] = ours.detach().clone(), other.detach().clone()
-        state.update(average)
-        checkpoint["ema_raw_parameters"] = raw
-
-    def on_load_checkpoint(self, trainer, pl_module, checkpoint: dict[str, Any]) -> None:
-        """Resume: the module was loaded from ``state_dict`` (the average); the raw weights go
-        back into it and the average into this callback. A checkpoint written without EMA
-        starts the average from its weights."""
-        named = self._named(pl_module)
-        self._average = [p.data.clone() for _, p in named]
-        raw = checkpoint.get("ema_raw_parameters")
-        if raw is None:
-            return
-        missing = [name for name, _ in named if name not in raw]
-        if missing:
-            raise ValueError(
-                f"the checkpoint's EMA state lacks {len(missing)} of the network's parameters "
-                f"(first: {missing[0]}): it was written for another network"
-            )
-        with torch.no_grad():
-            torch._foreach_copy_([p.data for _, p in named], [raw[n] for n, _ in named])
-        self._swapped = False
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"updates": self.updates, "decay": self.decay, "warmup": self.warmup}
-
-    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        self.updates = int(state_dict["updates"])
-
-
-def weight_ema(decay: float, warmup: float = 10.0) -> WeightEMA | None:
-    """:class:`WeightEMA`, or None (no callback) for ``decay == 0`` (``optim.ema_decay=0``)."""
-    if decay == 0:
-        return None
-    return WeightEMA(decay, warmup)
 
 
 class RefineStart(pl.Callback):

@@ -93,7 +93,6 @@ class LossConfig:
     w: float = _loss_default("w")
     symmetry_warmup_epochs: float = 0.0
     symmetry_steps: int = 36
-    coord_weight: float = _loss_default("coord_weight")  # needs model.coordinate_head
     symmetry_weight: float = _loss_default("symmetry_weight")  # the symmetry head's cross-entropy
     symmetry_target: str = _loss_default("symmetry_target")  # nearest | canonical
     appearance_weight: float = _loss_default("appearance_weight")  # copy_classifier=appearance
@@ -119,12 +118,6 @@ class OptimConfig:
     lr_scale: dict[str, float] = field(default_factory=dict)
     # AdamW's fused kernel (one pass over all parameters) instead of its per-tensor loop.
     fused: bool = False
-    # Exponential moving average of the weights, validated, checkpointed and tested in place of
-    # the raw weights (0: off). The decay per step; the first steps average with (1+n)/(10+n).
-    ema_decay: float = 0.0
-    # Batches on which an appearance copy classifier's colour field is fitted alone before the
-    # network trains (dttd.lit.prefit; inside the time budget). 0: none.
-    copy_prefit_steps: int = 0
 
 
 @dataclass
@@ -404,11 +397,80 @@ def _walk_targets(node: Any, path: str) -> None:
             _walk_targets(child, f"{path}[{i}]")
 
 
+def _int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _epochs(v: Any) -> bool:  # Lightning: None or -1 = no limit
+    return v is None or (_int(v) and (v >= 1 or v == -1))
+
+
+def _val_interval(v: Any) -> bool:  # Lightning: a fraction of an epoch, or a step count
+    return (_int(v) and v >= 1) or (isinstance(v, float) and 0.0 < v <= 1.0)
+
+
+#: Every value a run's data, network, optimiser and trainer read that its type alone does not
+#: make valid: (key, test, what is allowed). Checked on the resolved config before anything is
+#: built or generated (``validate_config``); keys a config lacks are skipped.
+VALUE_RANGES: tuple[tuple[str, Callable[[Any], bool], str], ...] = (
+    ("seed", _int, "an integer"),
+    ("data.batch_size", lambda v: _int(v) and v >= 1, "an integer >= 1"),
+    ("data.eval_batch_size", lambda v: v is None or (_int(v) and v >= 1),
+     "an integer >= 1, or null (data.batch_size)"),
+    ("data.num_points", lambda v: _int(v) and v >= 1, "an integer >= 1"),
+    ("data.num_model_points", lambda v: _int(v) and v >= 1, "an integer >= 1"),
+    ("data.crop_size", lambda v: _int(v) and v >= 8 and v % 8 == 0,
+     "a multiple of 8, at least 8 (the RGB branch halves it three times)"),
+    ("data.num_workers", lambda v: _int(v) and v >= 0, "an integer >= 0"),
+    ("model.num_points", lambda v: _int(v) and v >= 1, "an integer >= 1"),
+    ("optim.lr", lambda v: _number(v) and v > 0, "a number > 0"),
+    ("optim.min_lr", lambda v: _number(v) and v >= 0, "a number >= 0"),
+    ("optim.weight_decay", lambda v: _number(v) and v >= 0, "a number >= 0"),
+    ("optim.betas", lambda v: isinstance(v, list) and len(v) == 2
+     and all(_number(b) and 0 <= b < 1 for b in v), "two numbers in [0, 1)"),
+    ("optim.warmup_epochs", lambda v: _number(v) and v >= 0, "a number >= 0"),
+    ("optim.lr_scale", lambda v: isinstance(v, dict)
+     and all(_number(f) and f > 0 for f in v.values()), "factors > 0"),
+    ("loss.w", lambda v: _number(v) and v >= 0, "a number >= 0"),
+    ("trainer.max_epochs", _epochs, "an integer >= 1, or -1 (no limit)"),
+    ("trainer.max_steps", lambda v: _int(v) and (v >= 1 or v == -1),
+     "an integer >= 1, or -1 (no limit)"),
+    ("trainer.val_check_interval", lambda v: v is None or _val_interval(v),
+     "a step count >= 1 or a fraction of an epoch in (0, 1]"),
+    ("trainer.log_every_n_steps", lambda v: _int(v) and v >= 1, "an integer >= 1"),
+    ("trainer.accumulate_grad_batches", lambda v: _int(v) and v >= 1, "an integer >= 1"),
+    ("trainer.check_val_every_n_epoch", lambda v: v is None or (_int(v) and v >= 1),
+     "an integer >= 1, or null (val_check_interval counts steps across epochs)"),
+)  # fmt: skip
+
+
+def check_value_ranges(cfg: DictConfig) -> None:
+    """:data:`VALUE_RANGES` on ``cfg`` (resolved): a :class:`ConfigError` naming the key, the
+    value and what is allowed."""
+    missing = object()
+    for key, ok, allowed in VALUE_RANGES:
+        try:
+            value = OmegaConf.select(cfg, key, default=missing, throw_on_missing=False)
+        except Exception as err:  # an interpolation that cannot resolve
+            raise ConfigError(f"{key}: cannot be resolved ({str(err).splitlines()[0]})") from None
+        if value is missing:
+            continue
+        if isinstance(value, DictConfig | ListConfig):
+            value = OmegaConf.to_container(value, resolve=True)
+        if not ok(value):
+            raise ConfigError(f"{key}={value!r}: must be {allowed}")
+
+
 def validate_config(cfg: DictConfig, schema: type = TrainConfig) -> None:
     """Fail fast, with the offending key named, on a config that cannot run.
 
     Checks: the whole tree against ``schema`` (unknown keys, wrong types, missing values), the
-    appendable ``gff`` key's type, and every ``_target_`` node against the target's signature.
+    appendable ``gff`` key's type, every ``_target_`` node against the target's signature, and
+    every value's range (:data:`VALUE_RANGES`).
     """
     if "gff" in cfg and not isinstance(cfg.gff, bool):
         raise ConfigError(f"gff must be true or false, got {cfg.gff!r}")
@@ -416,6 +478,7 @@ def validate_config(cfg: DictConfig, schema: type = TrainConfig) -> None:
     for group in ("model", "data", "trainer", "logger", "callbacks"):
         if group in cfg and cfg[group] is not None:
             _walk_targets(cfg[group], group)
+    check_value_ranges(cfg)
     if schema is TrainConfig:
         if cfg.cdl.reference not in ("cad", "cad_posed", "depth", "none"):
             raise ConfigError(

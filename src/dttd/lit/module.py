@@ -66,7 +66,7 @@ log = logging.getLogger(__name__)
 
 
 #: Loss terms PoseLoss reports only when the configuration has them (logged as train/loss_<name>).
-OPTIONAL_LOSS_PARTS = ("coords", "symmetry", "appearance", "refine")
+OPTIONAL_LOSS_PARTS = ("symmetry", "appearance", "refine")
 
 
 def _stage_name(stage: str, eval_set: str | None) -> str:
@@ -145,9 +145,9 @@ class DTTDLitModule(pl.LightningModule):
         """Instantiate the network for ``num_classes`` classes (once)."""
         if self.net is not None:
             return
-        from dttd.models.contract import model_label
+        from dttd.models.contract import model_label, without_retired_args
 
-        net_cfg = {k: v for k, v in dict(self.hparams["net"]).items()}
+        net_cfg = without_retired_args(dict(self.hparams["net"]))  # an earlier version's too
         net = instantiate(net_cfg, num_classes=int(num_classes), _convert_="all")
         if (
             self.loss_fn.cdl_reference != "none"
@@ -345,15 +345,6 @@ class DTTDLitModule(pl.LightningModule):
             f"global step {self.trainer.global_step} (epoch {self.trainer.current_epoch}, "
             f"batch {batch_idx})"
         )
-
-    def on_train_start(self) -> None:
-        steps = int(self.hparams["optim"].get("copy_prefit_steps", 0) or 0)
-        if steps < 0:
-            raise ValueError(f"optim.copy_prefit_steps must be >= 0, got {steps}")
-        if steps and self.trainer.global_step == 0:  # a resumed run has its field already
-            from dttd.lit.prefit import run_prefit
-
-            run_prefit(self, steps)
 
     def on_train_epoch_start(self) -> None:
         self.nonfinite.new_epoch()

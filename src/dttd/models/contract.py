@@ -16,8 +16,7 @@ A pose network is an ``nn.Module`` class under ``dttd.models`` with
 
   and optionally ``rot (B, N, 3, 3)`` (used instead of ``quat`` where present), ``recon
   (B, P, 3)`` (a reconstruction for the Chamfer loss; a network that has one sets
-  ``reconstructs = True`` when built with it), ``coords (B, N, 3)`` (object-frame coordinates for
-  ``loss.coord_weight``), or a symmetry head's ``sym_logits (B, K)``, ``rot_raw``, ``trans_raw``
+  ``reconstructs = True`` when built with it), or a symmetry head's ``sym_logits (B, K)``, ``rot_raw``, ``trans_raw``
   (with a ``symmetry_head`` attribute and ``set_symmetries(table, counts)``), ``copy_fit (B, K)``
   (an appearance copy classifier's colour fit, ``loss.appearance_weight``; or
   ``appearance_fit (B,)``, the fit under the ground-truth pose, from a network with
@@ -66,6 +65,14 @@ def model_class(model_cfg: Mapping[str, Any]) -> type:
             f"a model config needs a _target_ (a network class), got {dict(model_cfg)}"
         )
     return get_class(str(target))
+
+
+def without_retired_args(model_cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """``model_cfg`` (e.g. what an earlier version's checkpoint recorded) as this version's
+    network takes it: a network class with a ``drop_retired_args`` static method drops the
+    arguments it no longer has (when they were off) or refuses the config (when they were on)."""
+    drop = getattr(model_class(model_cfg), "drop_retired_args", None)
+    return drop(dict(model_cfg)) if drop is not None else dict(model_cfg)
 
 
 def full_model_config(model_cfg: Mapping[str, Any]) -> dict[str, Any]:

@@ -13,17 +13,15 @@ from typing import Literal
 import torch
 from torch import nn
 
-from dttd.geometry import lower_median, matrix_to_quaternion, point_moments
+from dttd.geometry import lower_median, matrix_to_quaternion
 from dttd.models.contract import full_model_config, select_pose
 from dttd.models.fusion import ModalityFusion, PointwiseFusion
 from dttd.models.gff import GlobalFilter
 from dttd.models.heads import (
     AppearanceCopyClassifier,
     ClassHead,
-    CropCNN,
     PoseHeads,
     SymmetryCopies,
-    TextureCopyClassifier,
 )
 from dttd.models.point_encoder import PointAutoEncoder
 from dttd.models.rgb_encoder import RGBEncoder
@@ -31,7 +29,40 @@ from dttd.models.rgb_encoder import RGBEncoder
 __all__ = ["DTTDNet", "select_pose"]
 
 #: How a symmetry head tells the copy (``DTTDNet(copy_classifier=...)``).
-COPY_CLASSIFIERS = ("pooled", "texture", "appearance")
+COPY_CLASSIFIERS = ("pooled", "appearance")
+
+#: Constructor arguments of earlier versions, measured and not kept, with the value that meant
+#: "off": a checkpoint that recorded that value loads (the argument is dropped); one that used
+#: the lever is refused, naming the commit that still has it.
+RETIRED_ARGS: dict[str, tuple[object, str]] = {
+    "point_moments": (False, "d59cd50"),
+    "coordinate_head": (False, "d59cd50"),
+    "copy_cnn_width": (0, "d59cd50"),
+}
+#: Retired values of kept arguments, and the commit that still has them.
+RETIRED_VALUES: dict[tuple[str, object], str] = {("copy_classifier", "texture"): "d59cd50"}
+
+
+def drop_retired_args(net_cfg: dict) -> dict:
+    """``net_cfg`` (a model config or a checkpoint's recorded one) without the arguments this
+    version no longer has, when they hold their "off" value; a ``ValueError`` naming the
+    argument and the commit to use when a retired lever was on."""
+    out = dict(net_cfg)
+    for name, (off, commit) in RETIRED_ARGS.items():
+        if name in out:
+            if out[name] != off:
+                raise ValueError(
+                    f"model.{name}={out[name]!r}: this lever was measured, not kept, and removed "
+                    f"after commit {commit}; use that commit (git checkout {commit}) for it"
+                )
+            del out[name]
+    for (name, value), commit in RETIRED_VALUES.items():
+        if out.get(name) == value:
+            raise ValueError(
+                f"model.{name}={value!r} was measured, not kept, and removed after commit "
+                f"{commit}; use that commit (git checkout {commit}) for it"
+            )
+    return out
 
 
 class DTTDNet(SymmetryCopies, nn.Module):
@@ -62,11 +93,6 @@ class DTTDNet(SymmetryCopies, nn.Module):
         (mean and max, as DenseFusion's per-point features carry its global feature). Off in
         the paper. At CPU widths the per-point features alone did not carry a box's yaw to
         the rotation head although their pooled form does (``tools/probe_rotation_features.py``).
-    point_moments: the pose heads also see the observed points' second moments
-        (:func:`~dttd.geometry.point_moments`: 7 values per instance, outliers clipped). Off in
-        the paper, and off in the CPU preset: a head trained on these seven numbers alone reads
-        the markers' axis better than the network, the boxes' yaw no better
-        (docs/results/main_job_history.md).
     head_norm: standardise every channel of the pose heads' input (a BatchNorm without scale
         and shift, running statistics in evaluation) before the heads. Off in the paper, on in
         the CPU preset. The fused features' channels, their pooled maxima above all, have
@@ -79,10 +105,6 @@ class DTTDNet(SymmetryCopies, nn.Module):
         translation head still adds its offsets to the raw points). Off in the paper; the
         median, not the mean, so that background pixels in the mask (DTTD-Mobile's long depth
         tail) do not move the centre.
-    coordinate_head: a fourth per-point, per-class head that predicts each point's position in
-        the object frame (``coords``; trained by ``PoseLoss(coord_weight=...)``, unused at
-        inference). Off in the paper: it gives every point a local, unambiguous target (which
-        side of the object it lies on), which a rotation loss alone does not.
     symmetry_copies: 0 (the paper) or K > 0: a symmetry head. The rotation and translation
         heads then predict the pose of one fixed copy of the ground truth among the object's K
         shape-symmetric copies (the canonical one, closest to the camera axes: a target geometry
@@ -93,16 +115,10 @@ class DTTDNet(SymmetryCopies, nn.Module):
         are the ``symmetry_table`` buffer ``(num_classes, K, 4, 4)``, set from the data's shape
         symmetries by :meth:`set_symmetries` and saved with the weights.
     copy_classifier: with a symmetry head, how the copy is told: ``"pooled"`` (a per-class MLP
-        on the PSP features pooled per crop quadrant and the pooled point features) or
-        ``"texture"`` (:class:`~dttd.models.heads.TextureCopyClassifier`: each point's colour
-        and colour feature against a learnt appearance field of the object, evaluated where the
-        point lands under each copy of the most confident raw pose) or ``"appearance"``
+        on the PSP features pooled per crop quadrant and the pooled point features) or ``"appearance"``
         (:class:`~dttd.models.heads.AppearanceCopyClassifier`: a per-class colour field
         fitted to the pixels at their ground-truth object coordinates, ``out["copy_fit"]``,
         and each copy scored by how well it predicts the points' colours).
-    copy_cnn_width: with a pooled copy classifier, > 0 adds a small plain CNN on the colour crop
-        (:class:`~dttd.models.heads.CropCNN`, widths ``w..4w``) to the copy classifier's input;
-        0 (default): the classifier sees only the pose network's own features.
     copy_points: with ``copy_classifier="appearance"``, how many of the observed points vote
         for the copy and fit the colour field (the first ``copy_points``; all when it is at least
         the point count). More points read a small print better (a marker's cap, a bottle's
@@ -131,6 +147,7 @@ class DTTDNet(SymmetryCopies, nn.Module):
         pointwise_layers: int = 4,
         gff: bool = False,
         *,
+        # 1. colour branch (PSPNet on a ResNet-18): per-pixel features at the chosen pixels
         rgb_base_width: int = 64,
         rgb_batch_norm: bool = True,
         psp_bins: Sequence[int] = (1, 2, 3, 6),
@@ -140,11 +157,16 @@ class DTTDNet(SymmetryCopies, nn.Module):
         d_rgb: int = 256,
         rgb_log_softmax: bool = False,
         rgb_input_scale: Literal["unit", "official_255"] = "unit",
+        # 2. geometry branch (point encoder) and its reconstruction decoder (the Chamfer loss)
         point_widths: Sequence[int] = (64, 128),
         point_global_width: int = 1024,
         point_code_dim: int = 256,
+        center_points: bool = False,
         decoder_widths: Sequence[int] = (512, 1024),
         decoder: bool = True,
+        decoder_init_scale: float = 1.0,
+        # 3. GFF (gff above) and the two fusion stages (modality_layers, pointwise_layers above)
+        gff_dropout: float = 0.0,
         modality_d_model: int = 256,
         modality_heads: int = 4,
         modality_ffn: int = 512,
@@ -153,22 +175,18 @@ class DTTDNet(SymmetryCopies, nn.Module):
         pointwise_ffn: int = 512,
         dropout: float = 0.1,
         attention_dropout: float | None = None,
-        gff_dropout: float = 0.0,
+        # 4. per-point pose heads
         head_widths: Sequence[int] = (640, 256, 128),
         head_context: bool = False,
-        point_moments: bool = False,
         head_norm: bool = False,
         rotation_repr: str = "quat",
-        center_points: bool = False,
-        decoder_init_scale: float = 1.0,
-        coordinate_head: bool = False,
+        # 5. symmetry head: the pose of a canonical copy, and which copy the print says
         symmetry_copies: int = 0,
         copy_classifier: str = "pooled",
-        copy_cnn_width: int = 0,
         copy_points: int = 32,
+        copy_points_eval: int = 0,
         copy_fit_pose: str = "raw",
         copy_inlier_radius: float = 0.0,
-        copy_points_eval: int = 0,
     ):
         super().__init__()
         if modality_layers < 0 or pointwise_layers < 0 or modality_layers + pointwise_layers == 0:
@@ -227,16 +245,10 @@ class DTTDNet(SymmetryCopies, nn.Module):
             head_in += pointwise_d_model
         self.head_context = bool(head_context)
         pose_in = 3 * head_in if self.head_context else head_in
-        self.point_moments = bool(point_moments)
-        pose_in += 7 if self.point_moments else 0
         self.head_norm = nn.BatchNorm1d(pose_in, affine=False) if head_norm else None
         self.heads = PoseHeads(pose_in, num_classes, head_widths, rotation_repr)
-        self.coordinate_head = (
-            ClassHead(head_in, num_classes, 3, head_widths) if coordinate_head else None
-        )
         self.symmetry_copies = int(symmetry_copies)
         self.symmetry_head: nn.Module | None = None
-        self.copy_cnn: CropCNN | None = None
         if self.symmetry_copies > 0:
             if rotation_repr != "6d":
                 raise ValueError("symmetry_copies needs rotation_repr='6d' (matrix outputs)")
@@ -248,11 +260,7 @@ class DTTDNet(SymmetryCopies, nn.Module):
                 raise ValueError(f"copy_points must be >= 1, got {copy_points}")
             if copy_fit_pose not in ("raw", "gt"):
                 raise ValueError(f"copy_fit_pose must be 'raw' or 'gt', got {copy_fit_pose!r}")
-            if copy_classifier != "pooled" and copy_cnn_width > 0:
-                raise ValueError("copy_cnn_width applies to copy_classifier='pooled' only")
-            if copy_classifier == "texture":
-                self.symmetry_head = TextureCopyClassifier(3 + d_rgb, num_classes)
-            elif copy_classifier == "appearance":
+            if copy_classifier == "appearance":
                 self.symmetry_head = AppearanceCopyClassifier(
                     num_classes,
                     points=copy_points,
@@ -260,12 +268,9 @@ class DTTDNet(SymmetryCopies, nn.Module):
                     eval_points=copy_points_eval,
                 )
             else:
-                self.copy_cnn = CropCNN(copy_cnn_width) if copy_cnn_width > 0 else None
-                extra = self.copy_cnn.out_dim if self.copy_cnn is not None else 0
                 self.symmetry_head = ClassHead(
-                    4 * psp_channels + 2 * head_in + extra, num_classes, self.symmetry_copies,
-                    head_widths,
-                )  # fmt: skip
+                    4 * psp_channels + 2 * head_in, num_classes, self.symmetry_copies, head_widths
+                )
             self.copy_classifier = copy_classifier
             #: the module passes the ground-truth pose as ``fit_pose`` when this is True
             self.wants_fit_pose = copy_classifier == "appearance" and copy_fit_pose == "gt"
@@ -292,8 +297,7 @@ class DTTDNet(SymmetryCopies, nn.Module):
             ``quat (B, N, 4)`` unit (w,x,y,z), ``trans (B, N, 3)`` absolute (point + offset),
             ``conf (B, N)``, ``recon (B, num_points, 3)`` (absent without a decoder), and with
             ``rotation_repr="6d"`` ``rot (B, N, 3, 3)`` (what the loss and ``select_pose`` use;
-            ``quat`` is then derived from it, without gradient), with ``coordinate_head``
-            ``coords (B, N, 3)`` (object frame, metres); float32.
+            ``quat`` is then derived from it, without gradient); float32.
         """
         if points.ndim != 3 or points.shape[-1] != 3 or choose.shape != points.shape[:2]:
             raise ValueError(
@@ -324,9 +328,6 @@ class DTTDNet(SymmetryCopies, nn.Module):
         if self.head_context:
             context = (features.mean(1, keepdim=True), features.amax(1, keepdim=True))
             head_input = torch.cat([features, *(c.expand_as(features) for c in context)], dim=-1)
-        if self.point_moments:
-            moments = point_moments(points.float()).to(head_input.dtype)[:, None]
-            head_input = torch.cat([head_input, moments.expand(-1, points.shape[1], -1)], -1)
         if self.head_norm is not None:
             head_input = self.head_norm(head_input.transpose(1, 2)).transpose(1, 2)
         rotation, offset, conf = self.heads(head_input, obj_id)
@@ -335,18 +336,7 @@ class DTTDNet(SymmetryCopies, nn.Module):
         else:
             out = {"quat": rotation}
         out.update(trans=points + offset, conf=conf)
-        if self.coordinate_head is not None:
-            out["coords"] = self.coordinate_head(features, obj_id).float()
-        if self.symmetry_head is not None and self.copy_classifier == "texture":
-            pixel = torch.gather(rgb.flatten(2), 2, choose[:, None].expand(-1, 3, -1))
-            colours = torch.cat([pixel.transpose(1, 2).to(rgb_feat.dtype), rgb_feat], dim=-1)
-            R_raw, t_raw, _ = select_pose(out)
-            logits = self.symmetry_head(
-                colours.float(), points, R_raw.detach(), t_raw.detach(),
-                self.symmetry_table[obj_id], obj_id,
-            ).float()  # fmt: skip
-            out.update(self._classify_copy(logits, out, obj_id))
-        elif self.symmetry_head is not None and self.copy_classifier == "appearance":
+        if self.symmetry_head is not None and self.copy_classifier == "appearance":
             pixel = torch.gather(rgb.flatten(2), 2, choose[:, None].expand(-1, 3, -1))
             colours, points32 = pixel.transpose(1, 2).float(), points.float()
             R_raw, t_raw, _ = select_pose(out)
@@ -363,8 +353,6 @@ class DTTDNet(SymmetryCopies, nn.Module):
                 )
         elif self.symmetry_head is not None:
             parts = [rgb_global.to(features.dtype), features.mean(1), features.amax(1)]
-            if self.copy_cnn is not None:
-                parts.append(self.copy_cnn(rgb).to(features.dtype))
             pooled = torch.cat(parts, dim=-1)
             logits = self.symmetry_head(pooled[:, None], obj_id)[:, 0].float()  # (B, K)
             out.update(self._classify_copy(logits, out, obj_id))
@@ -375,6 +363,7 @@ class DTTDNet(SymmetryCopies, nn.Module):
         return out
 
     select_pose = staticmethod(select_pose)
+    drop_retired_args = staticmethod(drop_retired_args)
 
     @classmethod
     def config_label(cls, model_cfg) -> str:

@@ -5,8 +5,6 @@ output rows of each instance's class are evaluated: the last layer's weights are
 batch element, so a batch may mix classes (the official code uses the first element's class for
 the whole batch). The layout of the last layer (class-major, ``class * k + j``) is the official one.
 
-Over 500 lines: every head of the pose networks and the copy classifiers in one place; the
-levers measured and not kept leave it in issue 31's restructuring.
 """
 
 from __future__ import annotations
@@ -28,7 +26,6 @@ __all__ = [
     "ClassHead",
     "PoseHeads",
     "SymmetryCopies",
-    "TextureCopyClassifier",
     "rotation_from_6d",
 ]
 
@@ -67,35 +64,8 @@ class ClassHead(nn.Module):
         return torch.baddbmm(bias[:, None, :].to(x.dtype), x, weight.transpose(1, 2).to(x.dtype))
 
 
-class CropCNN(nn.Module):
-    """A small plain CNN on the colour crop, for the symmetry head's copy classifier.
-
-    Four 3x3 conv + BatchNorm + ReLU stages (widths ``w, 2w, 4w, 4w``, 2x2 max-pooling between
-    them), then the mean over each quadrant: ``(B, 3, S, S) -> (B, 16 w)``. The quadrants keep
-    which part of the print lies where, which tells front from back; a pose network's colour
-    branch is trained for per-pixel features and, at CPU widths, did not learn it
-    (``tools/rotation_recipe.py``).
-    """
-
-    def __init__(self, width: int = 16):
-        super().__init__()
-        w = int(width)
-        if w <= 0:
-            raise ValueError(f"CropCNN width must be positive, got {width}")
-        layers: list[nn.Module] = []
-        for i, (a, b) in enumerate(itertools.pairwise([3, w, 2 * w, 4 * w, 4 * w])):
-            layers += [nn.Conv2d(a, b, 3, padding=1, bias=False), nn.BatchNorm2d(b), nn.ReLU()]
-            if i < 3:
-                layers.append(nn.MaxPool2d(2))
-        self.body = nn.Sequential(*layers)
-        self.out_dim = 16 * w
-
-    def forward(self, rgb: torch.Tensor) -> torch.Tensor:
-        return F.adaptive_avg_pool2d(self.body(rgb), 2).flatten(1)
-
-
 class _CopyField(nn.Module):
-    """What the field copy classifiers share: Fourier features of object coordinates, and
+    """A copy classifier's colour-field basics: Fourier features of object coordinates, and
     where each observed point lands in the object frame under each copy of a raw pose."""
 
     octaves: torch.Tensor
@@ -133,59 +103,6 @@ class _CopyField(nn.Module):
         return cls.under_copies(cls.local_coordinates(points, R, t), copies)
 
 
-class TextureCopyClassifier(_CopyField):
-    """Which shape-symmetric copy a pose is, from where each point's colour lies on the object.
-
-    The raw pose ``(R, t)`` of a symmetry head is the ground truth composed with an unknown copy
-    ``S_k``; mapped back with it, an observed point lands at ``p = R^T (x - t)``, and its true
-    object coordinates are ``S_k p``. Copy ``k`` scores how well each point's appearance
-    embedding ``phi(colour)`` agrees with a learnt per-class appearance field ``psi_c`` evaluated
-    there::
-
-        logit_k = scale * mean_i < phi(colour_i), psi_c(S_k p_i) >
-
-    One field serves every copy (a can's 72 copies share one label), so what is learnt about
-    the print from one copy holds for all, and the decision uses the print where it is seen,
-    which globally pooled features lose.
-
-    ``colours (B, N, C)``, ``points (B, N, 3)`` camera frame (m), ``R (B, 3, 3)`` / ``t (B, 3)``
-    the raw pose (detach it: the classifier must not move the pose), ``copies (B, K, 4, 4)``
-    each instance's copies, ``obj_id (B,)`` -> logits ``(B, K)``. ``length`` (m) scales object
-    coordinates before the Fourier features (``frequencies`` octaves). Only the first ``points``
-    points vote (the field is evaluated at ``B K points`` places; the observed points are a
-    random sample, so the first ones are a random subset).
-    """
-
-    octaves: torch.Tensor
-
-    def __init__(
-        self,
-        colour_dim: int,
-        num_classes: int,
-        width: int = 32,
-        dim: int = 16,
-        frequencies: int = 4,
-        length: float = 0.1,
-        points: int = 32,
-    ):
-        super().__init__(points, frequencies, length)
-        self.phi = nn.Sequential(
-            nn.Linear(colour_dim, width), nn.ReLU(), nn.Linear(width, width), nn.ReLU(),
-            nn.Linear(width, dim),
-        )  # fmt: skip
-        self.psi = ClassHead(3 + 6 * frequencies, num_classes, dim, (width, width))
-        self.scale = nn.Parameter(torch.tensor(1.0 / math.sqrt(dim)))
-
-    def forward(self, colours, points, R, t, copies, obj_id) -> torch.Tensor:
-        colours, points = colours[:, : self.points], points[:, : self.points]
-        B, N, _ = points.shape
-        K = copies.shape[1]
-        at = self.object_coordinates(points, R, t, copies)  # (B, K, N, 3)
-        field = self.psi(self.fourier(at).reshape(B, K * N, -1), obj_id).view(B, K, N, -1)
-        look = self.phi(colours)  # (B, N, dim)
-        return self.scale * torch.einsum("bnd,bknd->bk", look, field) / N
-
-
 class AppearanceCopyClassifier(_CopyField):
     """Which shape-symmetric copy a pose is, from a colour field of each object fitted to its pixels.
 
@@ -200,8 +117,7 @@ class AppearanceCopyClassifier(_CopyField):
         local_i = R^T (x_i - t),   e_ki = f_c(S_k local_i + s_k) - colour_i
         logit_k = -scale * mean_i || e_ki - mean_j e_kj ||^2,   fit_k = mean_i || e_ki ||^2
 
-    Unlike :class:`TextureCopyClassifier` the field has a target of its own (the pixels), not
-    only the copy's cross-entropy.
+    The field has a target of its own (the pixels), not only the copy's cross-entropy.
 
     ``colours (B, N, 3)``, ``points (B, N, 3)`` camera frame (m), ``R (B, 3, 3)`` / ``t (B, 3)``
     the raw pose (detach it: the classifier must not move the pose), ``copies (B, K, 4, 4)``,

@@ -28,7 +28,6 @@ __all__ = [
     "add_per_pose",
     "adds_per_pose",
     "chamfer_distance",
-    "coordinate_loss",
     "nearest_indices",
     "nearest_symmetric_target",
 ]
@@ -194,31 +193,6 @@ def chamfer_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return d_ab + d_ba
 
 
-def coordinate_loss(
-    coords: torch.Tensor,
-    points: torch.Tensor,
-    R_gt: torch.Tensor,
-    t_gt: torch.Tensor,
-    model_points: torch.Tensor,
-    huber: float = 0.01,
-) -> torch.Tensor:
-    """Per-point object-coordinate regression (auxiliary; not in the paper).
-
-    Each observed point's target is the model point nearest to it once it is brought into the
-    object frame with the ground-truth pose (``R_gt^T (p - t_gt)``), so depth outliers (background
-    pixels inside the mask) get a target on the object, not behind it. Huber loss with threshold
-    ``huber`` metres divided by ``huber`` (so large errors count in metres), mean over the
-    coordinates, points and instances.
-
-    ``coords, points (B, N, 3)``, ``R_gt (B, 3, 3)``, ``t_gt (B, 3)``, ``model_points (B, M, 3)``
-    -> scalar, metres.
-    """
-    local = ((points - t_gt[:, None]) @ R_gt).detach()  # R^T (p - t), row-vector form
-    nn_idx = nearest_indices(local, model_points)
-    target = model_points.gather(1, nn_idx[..., None].expand(-1, -1, 3))
-    return torch.nn.functional.huber_loss(coords, target, delta=huber, reduction="mean") / huber
-
-
 class PoseLoss:
     """``L = L_ADD + cdl_weight * L_CD`` (+ the auxiliary terms below, off by default).
 
@@ -230,8 +204,6 @@ class PoseLoss:
             in the object frame (the paper's choice), ``"cad_posed"`` = ``target``,
             ``"depth"`` = the observed ``points``, ``"none"`` = no Chamfer term (reported as 0;
             the decoder output, if any, is ignored).
-        coord_weight, coord_huber: weight and Huber threshold (metres) of the per-point
-            object-coordinate term (:func:`coordinate_loss`; needs ``out["coords"]``).
         symmetry_weight: weight of the cross-entropy that teaches a symmetry head
             (``out["sym_logits"]``) which copy of the ground truth each point's raw rotation
             matches (the copy the ADD term was measured to); used whenever the output has
@@ -250,8 +222,6 @@ class PoseLoss:
         w: float = 0.015,
         cdl_weight: float = 0.3,
         cdl_reference: CdlReference = "cad",
-        coord_weight: float = 0.0,
-        coord_huber: float = 0.01,
         symmetry_weight: float = 0.02,
         symmetry_target: str = "nearest",
         appearance_weight: float = 1.0,
@@ -259,12 +229,7 @@ class PoseLoss:
         refs = ("cad", "cad_posed", "depth", "none")
         if cdl_reference not in refs:
             raise ValueError(f"cdl_reference must be one of {refs}, got {cdl_reference!r}")
-        if coord_weight < 0 or coord_huber <= 0:
-            raise ValueError(
-                f"need coord_weight >= 0 and coord_huber > 0: {coord_weight}, {coord_huber}"
-            )
         self.w, self.cdl_weight, self.cdl_reference = w, cdl_weight, cdl_reference
-        self.coord_weight, self.coord_huber = float(coord_weight), float(coord_huber)
         self.symmetry_weight = float(symmetry_weight)
         if symmetry_target not in ("nearest", "canonical"):
             raise ValueError(
@@ -356,16 +321,6 @@ class PoseLoss:
                 fit = out["copy_fit"].float().gather(1, copy_index[:, :1])  # (B, 1)
                 parts["appearance"] = fit.mean()
                 loss = loss + self.appearance_weight * parts["appearance"]
-        if self.coord_weight > 0:
-            if "coords" not in out:
-                raise ValueError(
-                    "coord_weight > 0 needs out['coords'] (model.coordinate_head=true)"
-                )
-            parts["coords"] = coordinate_loss(
-                out["coords"].float(), batch["points"].float(), batch["R"].float(),
-                batch["t"].float(), model_points, self.coord_huber,
-            )  # fmt: skip
-            loss = loss + self.coord_weight * parts["coords"]
         return {"loss": loss, **parts}
 
     @staticmethod

@@ -31,10 +31,12 @@ from dttd.reports.sweep import (
     format_duration,
     load_sweep,
     multirun_commands,
+    parse_gpus,
     plan_run,
     replace_overrides,
     run_jobs,
     usable_cores,
+    visible_gpus,
 )
 
 #: Every sweep file (``make ablation`` runs them all), in a stable order.
@@ -70,9 +72,27 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--timeout", type=float, default=None, help="seconds per job")
     run.add_argument("--threads", type=int, default=None, help="OMP threads per job")
     run.add_argument("--workers", type=int, default=None,
-                     help="local jobs at once (default per scale: cpu/smoke 2, paper/tiny 1; at "
-                          "most one per core); each gets cores/workers threads")  # fmt: skip
+                     help="local jobs at once (default per scale: cpu/smoke 2, paper/tiny 1, or "
+                          "one per GPU with --gpus; at most one per core); each gets "
+                          "cores/workers threads")  # fmt: skip
+    run.add_argument("--gpus", default="auto",
+                     help="GPU ids for the local workers, e.g. 0,1: worker i runs on "
+                          "gpus[i %% len] (CUDA_VISIBLE_DEVICES); auto (default): every visible "
+                          "GPU, none without CUDA; none: leave CUDA_VISIBLE_DEVICES alone")  # fmt: skip
     return p
+
+
+def _gpus(args) -> tuple[str, ...] | None:
+    """``--gpus``: the ids the local workers run on (None: no assignment)."""
+    text = str(getattr(args, "gpus", "none"))
+    if getattr(args, "launcher", None) or text == "none":
+        return None
+    if text == "auto":
+        return visible_gpus() or None
+    try:
+        return parse_gpus(text)
+    except ValueError as err:
+        raise SystemExit(f"error: {err}") from None
 
 
 def _paths(args) -> tuple[Path, Path, Path]:
@@ -96,7 +116,9 @@ def _workers(args) -> int:
     requested = getattr(args, "workers", None)
     if requested is not None and requested < 1:
         raise SystemExit(f"error: --workers must be at least 1, got {requested}")
-    return max(1, min(requested or DEFAULT_WORKERS[args.scale], usable_cores()))
+    explicit_gpus = str(getattr(args, "gpus", "auto")) not in ("auto", "none")
+    default = len(_gpus(args) or ()) if explicit_gpus else DEFAULT_WORKERS[args.scale]
+    return max(1, min(requested or default, usable_cores()))
 
 
 def _print_plan(plan, scale: str, command: str) -> None:
@@ -162,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
             threads=args.threads,
             workers=workers,
             data_dir=data_dir,
+            gpus=_gpus(args),
         )
         run_jobs(plan, root, options, echo=lambda line: print(line, flush=True))
     if args.command == "snapshot":

@@ -1,0 +1,98 @@
+"""Does the appearance copy vote wait for the translation? A probe on one checkpoint.
+
+The appearance copy classifier scores each shape-symmetric copy by comparing the observed
+points' colours with its colour field at the object coordinates the points get under the raw
+pose ``(R, t)`` (the most confident point's). A translation a few centimetres off moves every
+point by that much on a 5-10 cm object, whatever the copy. This probe runs one checkpoint over a
+split once per setting of the ``t`` the vote uses (the reported pose is the network's own in
+every setting) and scores each with the project's metric object:
+
+* ``network``: the most confident point's raw translation (as trained);
+* ``conf_mean``: the confidence-weighted mean of every point's raw translation;
+* ``icp``: the most confident point's translation refined by a few steps of translation-only
+  ICP of the observed points onto the object's model points (trimmed: the nearest 80 % of the
+  points move it; the model's shape symmetries make the distances the same under every copy);
+* ``gt``: the ground-truth translation (an oracle: how good the vote is once ``t`` is right).
+
+    python tools/probe_vote_translation.py <run>/checkpoints/best.ckpt [--split val]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import torch
+from scoring import SETTING_FIGURES, load_for_scoring, metric_options, print_side_by_side
+
+SETTINGS = ("network", "conf_mean", "icp", "gt")
+
+
+def icp_translation(points, R, t, surface, iterations: int = 3, keep: float = 0.8):
+    """``t (B, 3)`` moved so that ``points (B, N, 3)`` (camera, m) under ``(R, t)`` lie on
+    ``surface (B, M, 3)`` (object frame, m): each step shifts by the mean offset of the nearest
+    ``keep`` share of the points to their nearest surface points."""
+    for _ in range(iterations):
+        local = (points - t[:, None]) @ R  # (B, N, 3) object frame
+        d = torch.cdist(local, surface)  # (B, N, M)
+        dist, idx = d.min(-1)
+        nearest = torch.gather(surface, 1, idx[..., None].expand(-1, -1, 3))
+        k = max(1, int(keep * points.shape[1]))
+        order = dist.argsort(-1)[:, :k]
+        offset = torch.gather(nearest - local, 1, order[..., None].expand(-1, -1, 3)).mean(1)
+        t = t - (R @ offset[..., None]).squeeze(-1)  # local + offset = R^T (x - t_new)
+    return t
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("ckpt", type=Path)
+    ap.add_argument("--split", choices=("val", "test"), default="val")
+    args = ap.parse_args()
+    import dttd.models.dttdnet as dttdnet_module
+    from dttd.metrics import PoseMetrics
+
+    module, dm, loader, _ = load_for_scoring(args.ckpt, args.split)
+    net = module.net
+    if getattr(net, "copy_classifier", None) != "appearance":
+        raise SystemExit(f"{args.ckpt}: the network has no appearance copy classifier")
+    original = dttdnet_module.select_pose
+    state: dict[str, Any] = {}
+
+    def vote_pose(out):
+        R, t, conf = original(out)
+        if state["setting"] == "conf_mean":
+            w = out["conf"].float()[..., None]  # (B, N, 1)
+            w = w / w.sum(1, keepdim=True).clamp_min(1e-12)
+            t = (out["trans"].float() * w).sum(1).to(t.dtype)
+        elif state["setting"] == "icp":
+            pts = state["points"].float()[:, : net.symmetry_head.voting_points()]
+            t = icp_translation(pts, R.float(), t.float(), state["surface"]).to(t.dtype)
+        elif state["setting"] == "gt":
+            t = state["t_gt"].to(t.dtype)
+        return R, t, conf
+
+    loaders = loader if isinstance(loader, list) else [loader]  # one per evaluation set
+    set_names = list(getattr(dm, "eval_set_names", [None]))[: len(loaders)]
+    dttdnet_module.select_pose = vote_pose  # the forward's copy vote calls it by this name
+    try:
+        for set_name, set_loader in zip(set_names, loaders, strict=True):
+            metrics = {name: PoseMetrics(**metric_options(dm)) for name in SETTINGS}
+            with torch.no_grad():
+                for batch in set_loader:
+                    for name in SETTINGS:
+                        state.update(setting=name, t_gt=batch["t"], points=batch["points"],
+                                     surface=batch["model_points"].float())  # fmt: skip
+                        out = module(batch)
+                        R, t, _ = original(out)  # the reported pose: the network's own choice
+                        metrics[name].update(R, t, batch["R"], batch["t"], batch["obj_id"])
+            results = {name: m.compute() for name, m in metrics.items()}
+            label = dm.eval_set_label(set_name) if hasattr(dm, "eval_set_label") else args.split
+            print_side_by_side(results, SETTING_FIGURES, f"{args.ckpt} ({args.split}: {label})")
+    finally:
+        dttdnet_module.select_pose = original
+
+
+if __name__ == "__main__":
+    main()
