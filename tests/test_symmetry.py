@@ -95,6 +95,21 @@ def test_models_info_round_trip_in_bop_units(tmp_path):
     assert back.shape.continuous[0].offset == pytest.approx((0.0, 0.005, 0.0))
 
 
+def test_models_info_lists_the_whole_discrete_group_as_bop_tools_read_it(tmp_path):
+    """bop_toolkit takes ``symmetries_discrete`` as listed, so a generator alone (a third of a
+    turn) would lose the group's other element there."""
+    third = np.eye(4)
+    third[:3, :3] = axis_angle_matrix([0, 0, 1], 2 * math.pi / 3)
+    info = ObjectInfo(diameter=0.1, appearance=Symmetries.of([third]), shape=Symmetries.of([third]))
+    path = write_models_info(tmp_path / "models_info.json", {1: info}, {1: np.eye(3) * 0.05})
+    raw = json.loads(path.read_text())["1"]
+    listed = [np.asarray(T).reshape(4, 4) for T in raw["symmetries_discrete"]]
+    assert len(listed) == 2  # the two non-identity turns
+    np.testing.assert_allclose(listed[0] @ listed[0], listed[1], atol=1e-6)
+    back = read_models_info(path)[1]
+    assert len(symmetry_transforms(back.appearance)) == 3  # read back: the same group
+
+
 def test_plain_bop_file_shape_defaults_to_appearance(tmp_path):
     path = tmp_path / "models_info.json"
     path.write_text(json.dumps({"1": {"diameter": 100.0, "symmetries_continuous": [

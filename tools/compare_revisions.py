@@ -18,7 +18,10 @@ so the installed package of the checkout does not leak in):
    bit for bit.
 
     .venv/bin/python tools/compare_revisions.py 8becf18 HEAD --configs --run --inference \
-        --set trainer.max_epochs=60
+        --set trainer.max_epochs=60 [--removed point_moments ...]
+
+``--removed``: config keys the new revision dropped on purpose (a lever that left the code,
+off in the old one): the keys are listed, and their absence is not counted as a difference.
 """
 
 from __future__ import annotations
@@ -129,7 +132,7 @@ def inference(tree: Path, run: Path, data_dir: Path) -> dict:
     return result
 
 
-def _flatten(value, prefix: str = "") -> dict[str, object]:
+def _flatten(value: object, prefix: str = "") -> dict[str, object]:
     if isinstance(value, dict):
         out: dict[str, object] = {}
         for k, v in value.items():
@@ -152,6 +155,8 @@ def main() -> int:
     ap.add_argument("--inference", action="store_true")
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--set", nargs="*", default=[], help="Hydra overrides of the run")
+    ap.add_argument("--removed", nargs="*", default=[],
+                    help="config keys the new revision removed on purpose: listed, not a difference")  # fmt: skip
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="dttd-compare-"))
     trees = {}
@@ -163,12 +168,18 @@ def main() -> int:
     try:
         if args.configs:
             a, b = composed(trees["old"]), composed(trees["new"])
-            differ = [k for k in a if a[k] != b.get(k)]
-            print(f"composed data and model configs: {len(a)} compared, {len(differ)} differ")
-            for k in differ:
+            removed = set(args.removed)
+            differ, dropped = [], set()
+            for k in a:
                 old, new = a[k], b.get(k) or {}
                 keys = sorted(x for x in set(old) | set(new) if old.get(x) != new.get(x))
-                print(f"  {k}: {[(x, old.get(x), new.get(x)) for x in keys]}")
+                dropped |= {x for x in keys if x in removed and x not in new}
+                real = [(x, old.get(x), new.get(x)) for x in keys if x not in removed or x in new]
+                if real:
+                    differ.append(k)
+                    print(f"  {k}: {real}")
+            print(f"composed data and model configs: {len(a)} compared, {len(differ)} differ"
+                  + (f" (removed on purpose: {sorted(dropped)})" if dropped else ""))  # fmt: skip
             same &= not differ
         if args.run:
             data = work / "data"

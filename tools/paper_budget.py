@@ -30,21 +30,22 @@ from pathlib import Path
 
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "benchmarks"))
+from dttd.reports.report import expand_all
+from dttd.reports.sweep import SWEEPS_DIR, Job, load_sweep, unique_jobs
 
-from dttd.reports.report import expand_all  # noqa: E402
-from dttd.reports.sweep import SWEEPS_DIR, load_sweep, unique_jobs  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
+#: benchmarks/ is not installed: --measure imports its bench_models from there.
+sys.path.insert(0, str(REPO / "benchmarks"))
 
 DTTD_MOBILE_TRAIN_FRAMES = 8622 + 20000
 SYNTHETIC_TRAIN_SAMPLES = 1600 * 4.2
 
 
-def _family(job) -> str:
+def _family(job: Job) -> str:
     return "densefusion" if "model=densefusion" in job.overrides else "dttdnet"
 
 
-def _generated(job) -> bool:
+def _generated(job: Job) -> bool:
     return any(o.startswith("data=synthetic") for o in job.overrides)
 
 

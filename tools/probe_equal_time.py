@@ -20,9 +20,11 @@ from pathlib import Path
 
 import torch
 
+from dttd.utils.hardware import describe_cpu
+
+#: benchmarks/ is not installed: its bench_models builds and times the two models.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from bench_models import _batch, _build, _interleaved, _train_step
-from dttd.utils.hardware import describe_cpu
 
 MODELS = {
     "DTTDNet (M8P4 + GFF)": ["model=m8p4", "+gff=true", "cdl=cad"],

@@ -9,6 +9,12 @@ the minutes, steps and both splits' ADD AUC and appearance-aware median, and the
 at which the low-noise split's validation ADD AUC reaches ``--target`` (the main job's target:
 70 within 3 minutes). Runs go to ``outputs/probes/time_to_accuracy/<name>/``; an existing
 curve there is read again without training (``--reuse``).
+
+``--steps N`` stops at the first validation at or past step N instead, and ``--fixed-schedule``
+makes the learning rate a function of the step alone (a cosine over the steps of the 6 epochs
+the 13-minute budget holds on a 2-core machine, no time budget), so that two probes compare at
+equal steps even when the machine's speed differs between them (another job beside one, or
+another machine): the main job's own cosine follows the minutes.
 """
 
 from __future__ import annotations
@@ -50,8 +56,15 @@ def first_reaching(rows: list[dict[str, float]], key: str, target: float) -> flo
     return None
 
 
-def train_for(minutes: float, overrides: list[str], out_dir: Path) -> None:
-    """Run ``src/train.py`` until its curve passes ``minutes`` of training, then stop it."""
+#: --fixed-schedule: the main job's cosine over 6 epochs of steps instead of over the minutes
+FIXED_SCHEDULE = ("optim.cosine_over=steps", "trainer.max_epochs=6", "trainer.max_time=null")
+
+
+def train_for(
+    minutes: float, overrides: list[str], out_dir: Path, steps: int | None = None
+) -> None:
+    """Run ``src/train.py`` until its curve passes ``minutes`` of training (or ``steps``
+    steps), then stop it."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "overrides.txt").write_text("\n".join(overrides) + "\n")
     cmd = [sys.executable, str(ROOT / "src" / "train.py"), "logger=none", "test=false",
@@ -65,7 +78,11 @@ def train_for(minutes: float, overrides: list[str], out_dir: Path) -> None:
             time.sleep(5)
             if curve.is_file():
                 rows = read_curve(curve)
-                if rows and rows[-1]["minutes"] >= minutes:
+                if rows and (
+                    rows[-1]["step"] >= steps
+                    if steps is not None
+                    else rows[-1]["minutes"] >= minutes
+                ):
                     break
     finally:
         if proc.poll() is None:
@@ -81,17 +98,21 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--minutes", type=float, default=6.0, help="minutes of training to run")
     p.add_argument("--name", required=True, help="the probe's name (its output folder)")
     p.add_argument("--target", type=float, default=70.0, help="low-noise validation ADD AUC")
+    p.add_argument("--steps", type=int, default=None, help="stop at this step instead")
+    p.add_argument("--fixed-schedule", action="store_true",
+                   help="learning rate by step alone (" + " ".join(FIXED_SCHEDULE) + ")")  # fmt: skip
     p.add_argument("--reuse", action="store_true", help="read an existing curve, train nothing")
     p.add_argument("overrides", nargs="*", help="Hydra overrides of the main job (after --)")
     a = p.parse_args(argv)
-    if a.minutes <= 0:
-        p.error("--minutes must be > 0")
+    if a.minutes <= 0 or (a.steps is not None and a.steps <= 0):
+        p.error("--minutes and --steps must be > 0")
+    overrides = [*FIXED_SCHEDULE, *a.overrides] if a.fixed_schedule else list(a.overrides)
     out_dir = ROOT / "outputs" / "probes" / "time_to_accuracy" / a.name
     if not a.reuse:
-        train_for(a.minutes, a.overrides, out_dir)
+        train_for(a.minutes, overrides, out_dir, a.steps)
     rows = read_curve(out_dir / "learning_curve.csv")
     saved = out_dir / "overrides.txt"
-    overrides = saved.read_text().split() if saved.is_file() else a.overrides
+    overrides = saved.read_text().split() if saved.is_file() else overrides
     print(f"{a.name}: {' '.join(overrides) or '(the main job)'}")
     print("minutes  step  " + "  ".join(name for _, name in COLUMNS))
     for row in rows:

@@ -3,22 +3,34 @@ and split, and the metric object's options from that data (imported by the tools
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import torch
+from omegaconf import DictConfig, OmegaConf
 
 from dttd.checkpoint import load_module, load_run_config
 
+if TYPE_CHECKING:
+    from dttd.lit.module import DTTDLitModule
 
-def load_for_scoring(ckpt: Path, split: str, **data_options: Any):
+#: A figure the tools print: ``(PoseMetrics key, column header, decimals)``.
+Figure = tuple[str, str, int]
+
+
+def load_for_scoring(
+    ckpt: Path, split: str, **data_options: Any
+) -> tuple[DTTDLitModule, Any, Any, DictConfig]:
     """``(module in eval mode, data module set up for split, the split's loader, run config)``;
     ``split`` is ``"val"`` or ``"test"``, ``data_options`` override the run's data config (e.g.
     ``augment=False``). Exits with a message when the checkpoint has no run config beside it."""
     from hydra.utils import instantiate
 
     cfg = load_run_config(ckpt)
+    resolved = ckpt.resolve().parent.parent / "config_resolved.yaml"
+    if cfg is None and resolved.is_file():  # a probe's run (its own paths.output_dir)
+        cfg = cast(DictConfig, OmegaConf.load(resolved))
     if cfg is None:
         raise SystemExit(f"{ckpt}: no run config beside the checkpoint")
     options = dict(num_workers=0, cache_crops="none", progress=False) | data_options
@@ -29,14 +41,16 @@ def load_for_scoring(ckpt: Path, split: str, **data_options: Any):
     return load_module(ckpt).eval(), dm, loader, cfg
 
 
-def metric_options(dm) -> dict[str, Any]:
+def metric_options(dm: Any) -> dict[str, Any]:
     """The keyword arguments of :class:`~dttd.metrics.PoseMetrics` for ``dm``'s data."""
     points = {int(k): torch.as_tensor(v) for k, v in dm.eval_model_points.items()}
     return dict(model_points=points, class_names=dm.class_names, object_info=dm.object_info,
                 symmetric_classes=[int(c) for c in dm.symmetric_classes])  # fmt: skip
 
 
-def print_side_by_side(results: dict[str, dict], figures, title: str) -> None:
+def print_side_by_side(
+    results: Mapping[str, dict[str, Any]], figures: Sequence[Figure], title: str
+) -> None:
     """One Markdown row per pooled / per-family block, each cell ``a / b / ...`` over the
     ``results`` (name -> ``PoseMetrics.compute()``) in their order; ``figures`` are
     ``(key, header, decimals)``."""
@@ -54,24 +68,9 @@ def print_side_by_side(results: dict[str, dict], figures, title: str) -> None:
 
 
 #: The figures the tools that compare settings of one checkpoint print.
-SETTING_FIGURES = (("add_auc", "ADD AUC", 2), ("add_lt_2cm", "ADD<2cm %", 1),
-                   ("rot_err_sym_median", "R sym. deg", 1), ("mssd_ar", "AR MSSD", 2))  # fmt: skip
-
-
-def score_settings(
-    module, dm, loader, settings: Mapping[str, Callable[[Any], None]]
-) -> dict[str, dict]:
-    """Run ``loader`` once, and every batch under each setting (name -> a function that sets
-    the network up, called with it before that setting's pass): ``{name: PoseMetrics.compute()}``
-    with the project's metric object."""
-    from dttd.metrics import PoseMetrics
-
-    options = metric_options(dm)
-    metrics = {name: PoseMetrics(**options) for name in settings}
-    with torch.no_grad():
-        for batch in loader:
-            for name, apply in settings.items():
-                apply(module.net)
-                R, t, _ = module.net.select_pose(module(batch))
-                metrics[name].update(R, t, batch["R"], batch["t"], batch["obj_id"])
-    return {name: m.compute() for name, m in metrics.items()}
+SETTING_FIGURES: tuple[Figure, ...] = (
+    ("add_auc", "ADD AUC", 2),
+    ("add_lt_2cm", "ADD<2cm %", 1),
+    ("rot_err_sym_median", "R sym. deg", 1),
+    ("mssd_ar", "AR MSSD", 2),
+)

@@ -2,7 +2,7 @@
 # Keys are DTTDDataModule's keyword arguments (src/dttd/data/datamodule.py); the sources and
 # their default split files, root variables and layouts are in src/dttd/data/sources.py.
 _target_: dttd.data.datamodule.DTTDDataModule
-source: ???                # synthetic | dttd_mobile | ycb_video
+source: ???                # synthetic | dttd_mobile | ycb_video | bop
 root: null
 data_dir: ${paths.data_dir}
 synthetic: null            # the generator config (source=synthetic only)
@@ -26,6 +26,7 @@ augment: true              # training split only
 cache_crops: none          # none | lazy | preload (in-RAM decoded crops)
 index_cache: true
 mask_source: gt
+targets_file: null         # bop only: the test split's targets (conf/data/bop.yaml)
 symmetric_classes: null    # null = the dataset's
 seed: 0
 drop_last: false

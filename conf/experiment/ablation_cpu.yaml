@@ -23,7 +23,8 @@ preset_description: CPU widths and rotation recipe, DTTD-like tabletop scenes (8
 data:
   # Every training batch full: on the development machine (torch 2.13 CPU) runs of this preset
   # whose epochs ended in a partial batch (5 instances) crashed in oneDNN's convolution backward
-  # (heap corruption, seen under gdb); with full batches only they did not.
+  # (heap corruption, seen under gdb); with full batches only they did not
+  # (docs/results/cpu/README.md, "Full training batches only").
   drop_last: true
   val_frames: null          # every validation frame (once per epoch)
   synthetic:

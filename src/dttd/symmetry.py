@@ -196,8 +196,10 @@ class ObjectInfo:
 
 
 def _sym_to_json(sym: Symmetries) -> tuple[list, list]:
+    """BOP's lists: every non-identity element of the discrete group (bop_toolkit takes the
+    listed transforms as they are, without closing them), and the revolutions, millimetres."""
     disc = []
-    for T in sym.discrete_matrices():
+    for T in _discrete_group(sym.discrete_matrices())[1:]:
         T = T.copy()
         T[:3, 3] *= 1000.0
         disc.append([round(float(x), 9) for x in T.reshape(-1)])

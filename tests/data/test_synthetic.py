@@ -450,3 +450,15 @@ def test_clean_depth_backprojects_onto_the_posed_meshes(tmp_path):
             assert np.percentile(dist, 99) < 0.002, (frame, key)
             checked += 1
     assert checked >= 8
+
+
+def test_the_generator_without_embree_says_which_extra_installs_it(monkeypatch):
+    import sys
+
+    from dttd.data.synthetic import render
+
+    render._object_bvh.cache_clear()
+    monkeypatch.setitem(sys.modules, "embreex", None)  # as if the extra were not installed
+    with pytest.raises(ImportError, match=r"\.\[synthetic\]"):
+        render._object_bvh(0)
+    render._object_bvh.cache_clear()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+import torch
 
 from dttd.lit.module import METRIC_KEYS
 from dttd.lit.outputs import COLUMNS, SUMMARY_KEYS, comparison_markdown
@@ -16,7 +17,11 @@ from .test_pose import make_eval, new_metric
 def test_every_computed_figure_has_a_row_and_every_row_is_computed():
     model_points, batch, depth_add = make_eval()
     m = new_metric(model_points)
-    m.update(**batch, depth_add=depth_add)
+    n = batch["obj_id"].numel()
+    # with the test stage's cameras and VSD errors: BOP's MSPD, VSD and AR are computed too
+    K = torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]).expand(n, 3, 3)
+    camera = {"K": K, "image_width": torch.full((n,), 640.0), "vsd": torch.rand(n, 10)}
+    m.update(**batch, depth_add=depth_add, **camera)
     block = m.compute()["all"]
     assert set(block) == {spec.key for spec in METRICS}
 

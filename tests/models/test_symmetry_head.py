@@ -467,3 +467,48 @@ def test_copy_points_eval_sets_how_many_points_vote_in_eval_mode():
     default = DTTDNet(2, num_points=16, modality_layers=1, pointwise_layers=1, symmetry_copies=24,
                       copy_classifier="appearance", copy_points=4, **TINY_NET)  # fmt: skip
     assert default.symmetry_head.eval_points == 4
+
+
+def test_search_offset_scores_each_copy_by_its_best_shifted_vote_in_eval_mode():
+    from dttd.models.heads import AppearanceCopyClassifier
+
+    gen = torch.Generator().manual_seed(1)
+    table, _ = _table(BOX)
+    B, N = 5, 8
+    clf = AppearanceCopyClassifier(num_classes=1, points=N, search_offset=0.01)
+    colours, points = (
+        torch.randn(B, N, 3, generator=gen),
+        torch.randn(B, N, 3, generator=gen) * 0.03,
+    )
+    R, t = random_rotation(B, generator=gen), torch.randn(B, 3, generator=gen) * 0.01
+    copies, obj = table[0].expand(B, -1, -1, -1), torch.zeros(B, dtype=torch.long)
+    trained, trained_fit = clf(colours, points, R, t, copies, obj)  # training mode: no search
+    clf.eval()
+    with torch.no_grad():
+        searched, fit = clf(colours, points, R, t, copies, obj)
+        clf.search_offset = 0.0
+        plain, _ = clf(colours, points, R, t, copies, obj)
+        shifts = torch.cat([torch.eye(3), -torch.eye(3)]) * 0.01  # object frame, metres
+        # A pose shifted by s in its own frame: R^T (x - t') = R^T (x - t) - s, t' = t + R s.
+        votes = [plain] + [clf(colours, points, R, t + R @ s, copies, obj)[0] for s in shifts]
+        by_hand = torch.stack(votes).amax(0)
+    torch.testing.assert_close(trained.detach(), plain)
+    torch.testing.assert_close(fit, trained_fit.detach())
+    assert (searched >= plain - 1e-6).all() and (searched > plain + 1e-6).any()
+    torch.testing.assert_close(searched, by_hand)
+    valid = torch.ones(B, 4, dtype=torch.bool)
+    valid[:, 3] = False
+    clf.search_offset, clf.search_copies = 0.01, 1  # only each instance's best raw copy
+    with torch.no_grad():
+        clf.search_offset = 0.0
+        raw, _ = clf(colours, points, R, t, copies, obj, valid)
+        clf.search_offset = 0.01
+        top1, _ = clf(colours, points, R, t, copies, obj, valid)
+    best = raw.masked_fill(~valid, float("-inf")).argmax(1)
+    rows = torch.arange(B)
+    others = torch.ones_like(valid)
+    others[rows, best] = False
+    torch.testing.assert_close(top1[others], raw[others])  # not searched: the raw vote
+    torch.testing.assert_close(top1[rows, best], by_hand.masked_fill(~valid, 0)[rows, best])
+    with pytest.raises(ValueError, match="search_offset"):
+        AppearanceCopyClassifier(num_classes=1, search_offset=-0.01)

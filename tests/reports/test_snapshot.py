@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from dttd.reports.results import EXTRA_METRICS
 from dttd.reports.snapshot import read_snapshot_csv, write_snapshot
 from dttd.reports.sweep import SWEEPS_DIR, load_sweep
 from dttd.reports.tables import BASELINE_LABEL, CLAIM_CSV_FIELDS, csv_fields
@@ -64,7 +65,12 @@ def test_committed_tables_have_the_current_layout(name):
     assert rows, path
     columns = list(rows[0])
     params = columns[columns.index("variant") + 1 : columns.index("seeds_finished")]
-    assert columns == csv_fields(params, spec.published_table is not None), path
+    current = csv_fields(params, spec.published_table is not None)
+    # A snapshot taken before a reported figure existed lacks its columns (its jobs did not
+    # compute it); every column it has is a current one, in the current order.
+    assert [c for c in current if c in columns] == columns, path
+    missing = {c.rsplit("_", 1)[0].removesuffix("_ci") for c in current if c not in columns}
+    assert missing <= {key for key, _, _ in EXTRA_METRICS}, (path, missing)
     labels = {r.label for r in spec.rows} | {BASELINE_LABEL}
     assert {r["variant"] for r in rows} <= labels, path
     for row in rows:

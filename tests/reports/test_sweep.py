@@ -368,3 +368,17 @@ def test_workers_default_per_scale_capped_by_the_cores(monkeypatch):
     assert workers(8, launcher="joblib") == 1  # a launcher runs the jobs its own way
     with pytest.raises(SystemExit, match="at least 1"):
         workers(2, workers=0)
+
+
+def test_a_launcher_whose_plugin_is_missing_is_refused_naming_the_extra(monkeypatch):
+    import importlib.util
+
+    from dttd.reports.sweep import check_launcher_installed
+
+    check_launcher_installed("joblib")  # installed with the dev extras
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if "submitit" in name else real(name, *a))  # fmt: skip
+    with pytest.raises(ValueError, match=r"slurm_gpu.*\.\[launchers\]"):
+        check_launcher_installed("slurm_gpu")
+    check_launcher_installed("joblib")

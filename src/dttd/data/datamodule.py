@@ -1,4 +1,5 @@
-"""``DTTDDataModule``: one LightningDataModule for the synthetic, DTTD-Mobile and YCB-Video data.
+"""``DTTDDataModule``: one LightningDataModule for the synthetic, DTTD-Mobile, YCB-Video and BOP
+data.
 
 ``source="synthetic"`` generates a DTTD-Mobile-layout dataset on first use into
 ``<data_dir>/synthetic-<config_hash>/`` (the hash of the generator config, so a changed config
@@ -8,9 +9,9 @@ release tree at ``root``; where a release has no validation list the validation 
 fixed-seed subset of the test frames (``val_size`` frames).
 
 A real source's root is checked in the constructor (it must exist and hold the release's
-``data/`` directory: DTTD-Mobile also ``config/``, YCB-Video ``data/`` or ``data_syn/``), and
-``setup`` checks that every split file the stage needs exists before it indexes any of them, so
-a wrong path fails at once with a message naming it, not after minutes of indexing.
+``data/`` directory: DTTD-Mobile also ``config/``, YCB-Video ``data/`` or ``data_syn/``, BOP
+``models/``), and ``setup`` checks that every split file (BOP: split directory) the stage needs
+exists before it indexes any of them, so a wrong path fails at once with a message naming it.
 """
 
 from __future__ import annotations
@@ -68,15 +69,16 @@ class DTTDDataModule(L.LightningDataModule):
     """Train / val / test DataLoaders of object-instance samples.
 
     Args:
-        source: ``"synthetic"``, ``"dttd_mobile"`` or ``"ycb_video"``.
+        source: a row of :data:`dttd.data.sources.SOURCES` (``"synthetic"``, ``"dttd_mobile"``,
+            ``"ycb_video"``, ``"bop"``).
         root: dataset root for the real sources (required there); for ``synthetic`` an existing
             generated tree to use as is (default: generated under ``data_dir``).
         data_dir: where ``synthetic-<hash>/`` datasets are generated and cached.
         synthetic: :class:`~dttd.data.synthetic.SyntheticConfig` fields (``synthetic`` only).
         generator_workers: processes for the generator.
-        train_split, val_split, test_split: split files (absolute or relative to the root);
-            ``None`` = the source's default (:data:`dttd.data.sources.SOURCES`). A ``val_split`` of
-            ``None`` where the source has no validation list = ``val_size`` test frames.
+        train_split, val_split, test_split: split files (BOP: directories), absolute or under
+            the root; ``None`` = the source's default (:data:`dttd.data.sources.SOURCES`). A
+            ``val_split`` of ``None`` where the source has none = ``val_size`` test frames.
         val_size: number of test frames in that validation subset.
         val_frames: validate on this many frames of the validation split (a fixed-seed subset,
             ``val_seed``; every set alike); ``None``: all of them.
@@ -90,16 +92,18 @@ class DTTDDataModule(L.LightningDataModule):
         index_cache: keep the instance index in ``<root>/.dttd_cache/``.
         mask_source: YCB-Video test masks, ``"gt"`` or ``"posecnn"`` (validation always uses
             ground-truth masks).
+        targets_file: BOP: the test split's targets (``"auto"``: ``test_targets_bop19.json`` where
+            the root has it; ``"none"``: every instance; a path); ``None`` for the other sources.
         symmetric_classes: override of the dataset's symmetric classes (indices or names).
         drop_last: drop the last incomplete training batch.
         progress: progress bars for generation, indexing, preloading.
         extra_sets: more synthetic datasets beside this one, ``{name: {"synthetic": generator
             fields, "train": bool}}``, each this dataset's generator config with the set's
             fields merged over it (so a preset's sizes apply to every set); each is generated
-            on first use, validated and tested
-            beside the main split (logged as ``val_<name>/*``, ``test_<name>/*``), and with
-            ``train: true`` its training split joins the training set. ``source=synthetic``
-            only; the objects must be the main dataset's.
+            on first use, validated and tested beside the main split (logged as
+            ``val_<name>/*``, ``test_<name>/*``), and with ``train: true`` its training split
+            joins the training set. ``source=synthetic`` only; the objects must be the main
+            dataset's.
         split_label: what the main split is called in tables (e.g. ``dttd_level``).
     """
 
@@ -130,6 +134,7 @@ class DTTDDataModule(L.LightningDataModule):
         cache_crops: bool | str = "none",
         index_cache: bool = True,
         mask_source: str = "gt",
+        targets_file: str | None = None,
         symmetric_classes: Sequence[int | str] | None = None,
         seed: int = 0,
         drop_last: bool = False,
@@ -155,6 +160,9 @@ class DTTDDataModule(L.LightningDataModule):
         if mask_source == "posecnn" and "mask_source" not in spec.options:
             takes = [name for name, other in SOURCES.items() if "mask_source" in other.options]
             raise ValueError(f"data.mask_source='posecnn' needs source={' or '.join(takes)}")
+        if targets_file is not None and "targets_file" not in spec.options:
+            raise ValueError(f"data.targets_file is only read by source=bop, not {source!r}")
+        self.targets_file = targets_file
         self.data_dir = Path(data_dir)
         self.root = Path(root) if root not in (None, "") else None
         if spec.root_env_var and (self.root is None or not self.root.is_dir()):
@@ -171,17 +179,13 @@ class DTTDDataModule(L.LightningDataModule):
                     f"{' or '.join(d + '/' for d in options)} directory (data.root should "
                     f"point at the release's top folder; see docs/REFERENCE.md section 2)"
                 )
-        self.splits = {
-            "train": train_split or spec.splits["train"],
-            "val": val_split or spec.splits["val"],
-            "test": test_split or spec.splits["test"],
-        }
+        given = {"train": train_split, "val": val_split, "test": test_split}
+        self.splits = {name: split or spec.splits[name] for name, split in given.items()}
         self.generator_workers = int(generator_workers)
         self.val_size = int(val_size)
         if val_frames is not None and (isinstance(val_frames, bool) or int(val_frames) < 1):
-            raise ValueError(
-                f"data.val_frames must be a frame count >= 1 or null, got {val_frames!r}"
-            )
+            raise ValueError(f"data.val_frames must be a frame count >= 1 or null, got "
+                             f"{val_frames!r}")  # fmt: skip
         self.val_frames = None if val_frames is None else int(val_frames)
         self.val_seed = int(val_seed)
         self.batch_size = int(batch_size)
@@ -194,16 +198,12 @@ class DTTDDataModule(L.LightningDataModule):
         self.progress = bool(progress)
         self.augment = bool(augment)
         self.dataset_options = DatasetOptions(
-            num_points=int(num_points),
-            crop_size=int(crop_size),
-            num_model_points=int(num_model_points),
-            min_valid_pixels=int(min_valid_pixels),
-            seed=int(seed),
-            cache_crops=cache_crops,
-            index_cache=bool(index_cache),
+            num_points=int(num_points), crop_size=int(crop_size),
+            num_model_points=int(num_model_points), min_valid_pixels=int(min_valid_pixels),
+            seed=int(seed), cache_crops=cache_crops, index_cache=bool(index_cache),
             progress=bool(progress),
             symmetric_classes=None if symmetric_classes is None else tuple(symmetric_classes),
-        )
+        )  # fmt: skip
         self.split_label = str(split_label) if split_label else "test"
         self.extra_sets = self._build_extra_sets(
             _to_container(extra_sets) or {},
@@ -306,17 +306,18 @@ class DTTDDataModule(L.LightningDataModule):
         return self.root
 
     def _split_file(self, name: str) -> str:
-        """The ``train`` or ``test`` split file (every source has both; only ``val`` may be
-        ``None``)."""
+        """The ``train`` or ``test`` split (every source has both; only ``val`` may be None)."""
         split = self.splits[name]
         assert split is not None, f"source {self.source!r} has no {name} split"
         return split
 
-    def _make(self, split: str, *, augment: bool, mask_source: str = "gt") -> InstanceDataset:
-        extra = {"mask_source": mask_source} if "mask_source" in self.spec.options else {}
+    def _make(self, split: str, *, augment: bool, mask_source: str = "gt",
+              test: bool = False) -> InstanceDataset:  # fmt: skip
+        """The dataset of ``split``; ``test``: the test split (the one BOP targets describe)."""
+        given = {"mask_source": mask_source, "targets_file": self.targets_file if test else None}
+        extra = {name: value for name, value in given.items() if name in self.spec.options}
         options = DatasetOptions.of(self.dataset_options, augment=augment)
-        dataset_class = self.spec.dataset_class()
-        return dataset_class(self._dataset_root(), split, options=options, **extra)
+        return self.spec.dataset_class()(self._dataset_root(), split, options=options, **extra)
 
     def setup(self, stage: str | None = None) -> None:
         """Build the datasets ``stage`` needs (``fit``, ``validate``, ``test``, ``predict`` or
@@ -342,12 +343,12 @@ class DTTDDataModule(L.LightningDataModule):
                 if self.test_dataset is not None and self.mask_source == "gt":
                     full = self.test_dataset  # reused
                 else:
-                    full = self._make(self._split_file("test"), augment=False)
+                    full = self._make(self._split_file("test"), augment=False, test=True)
                 self.val_dataset = frame_subset(full, self.val_size, self.val_seed)
                 self._reference = self._reference or full
         if want_test and self.test_dataset is None:
             self.test_dataset = self._make(
-                self._split_file("test"), augment=False, mask_source=self.mask_source
+                self._split_file("test"), augment=False, mask_source=self.mask_source, test=True
             )
         self._reference = self._reference or self.test_dataset or _base(self.val_dataset)
         self._setup_extra_sets(stage, want_train)
@@ -388,12 +389,12 @@ class DTTDDataModule(L.LightningDataModule):
             )
         if test and self.test_dataset is None:
             needed.append(("test", self._split_file("test")))
+        directories = self.spec.split_kind == "directory"
         for name, split in needed:
             path = Path(split) if Path(split).is_absolute() else root / split
-            if not path.is_file():
-                raise DatasetError(
-                    f"{path}: {name} split list is missing (data.{name}_split = {split!r})"
-                )
+            if not (path.is_dir() if directories else path.is_file()):
+                raise DatasetError(f"{path}: {name} split {'directory' if directories else 'list'} "
+                                   f"is missing (data.{name}_split = {split!r})")  # fmt: skip
 
     # -- class information (after setup) --------------------------------------------------------
 

@@ -29,6 +29,8 @@ class DataSource:
         work so that a wrong path fails at once.
     generated: the data is generated on first use into ``synthetic_dataset_dir``.
     options: dataset keyword arguments only this source takes (the DataModule passes them).
+    split_kind: what a split names: ``"file"`` (a frame list) or ``"directory"`` (BOP: a
+        directory of scenes).
     """
 
     name: str
@@ -38,6 +40,7 @@ class DataSource:
     required_layout: tuple[tuple[str, ...], ...] = ()
     generated: bool = False
     options: tuple[str, ...] = ()
+    split_kind: str = "file"
 
     def dataset_class(self) -> type:
         import importlib
@@ -71,6 +74,15 @@ SOURCES: dict[str, DataSource] = {
             root_env_var="YCB_VIDEO_ROOT",
             required_layout=(("data", "data_syn"),),
             options=("mask_source",),
+        ),
+        DataSource(
+            "bop",
+            "dttd.data.bop:BOPDataset",
+            {"train": "train_pbr", "val": None, "test": "test"},
+            root_env_var="BOP_ROOT",
+            required_layout=(("models",),),
+            options=("targets_file",),
+            split_kind="directory",
         ),
     )
 }

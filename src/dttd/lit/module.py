@@ -34,6 +34,7 @@ from __future__ import annotations
 import inspect
 import logging
 import math
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -46,6 +47,7 @@ from lightning.pytorch.utilities import rank_zero_warn
 from torchmetrics import MeanMetric
 
 from dttd.lit.baseline import centroid_baseline
+from dttd.lit.bop import BopExport, BopTestRecorder, results_name
 from dttd.lit.config import LossConfig
 from dttd.lit.nonfinite import NonFiniteLossError, NonfinitePolicy
 from dttd.lit.outputs import log_media, to_builtin, write_test_outputs
@@ -136,6 +138,7 @@ class DTTDLitModule(pl.LightningModule):
         # Per evaluation set: frame ids, and (B, 12) rows per batch: R row-major, t (m).
         self._test_frames: dict[str | None, list[str]] = {}
         self._test_poses: dict[str | None, list[torch.Tensor]] = {}
+        self._bop = BopTestRecorder()  # cameras, depth images, BOP ids, scores, times (test)
         self.nonfinite = NonfinitePolicy(nonfinite)
         if num_classes is not None:
             self.build(num_classes)
@@ -355,7 +358,7 @@ class DTTDLitModule(pl.LightningModule):
                 f"{self.nonfinite_skipped} training batches were skipped for a non-finite loss"
             )
 
-    def _update_pose_metric(self, name: str, R, t, batch: Mapping[str, Any]) -> None:
+    def _update_pose_metric(self, name: str, R, t, batch: Mapping[str, Any], **camera) -> None:
         self._metric(name).update(
             R.float(),
             t.float(),
@@ -364,6 +367,7 @@ class DTTDLitModule(pl.LightningModule):
             batch["obj_id"],
             depth_add=batch.get("depth_add"),
             valid=batch.get("valid"),
+            **camera,  # test stage: K, image_width, vsd (dttd.lit.bop)
         )
 
     def _eval_set(self, dataloader_idx: int) -> str | None:
@@ -383,16 +387,23 @@ class DTTDLitModule(pl.LightningModule):
 
     def test_step(self, batch: Mapping[str, Any], batch_idx: int, dataloader_idx: int = 0) -> None:
         set_name = self._eval_set(dataloader_idx)
+        start = time.perf_counter()
         out = self(batch)
         assert self.net is not None
-        R, t, _ = cast(Any, self.net).select_pose(out)  # the contract's (dttd.models.contract)
-        self._update_pose_metric(_stage_name("test", set_name), R, t, batch)
-        poses = torch.cat([R.reshape(-1, 9), t], 1).detach().float().cpu()
-        self._test_poses.setdefault(set_name, []).append(poses)
+        R, t, conf = cast(Any, self.net).select_pose(out)  # the contract's (dttd.models.contract)
+        poses = torch.cat([R.reshape(-1, 9), t], 1).detach().float().cpu()  # waits for the device
+        seconds = time.perf_counter() - start  # the BOP file's time: forward + pose selection
+        estimates = {"test": (R, t)}
         if self.hparams["baseline"]:
-            R0, t0 = centroid_baseline(batch["points"])
-            self._update_pose_metric(_stage_name("baseline", set_name), R0, t0, batch)
+            estimates["baseline"] = centroid_baseline(batch["points"])
+        test_metric = self._metric(_stage_name("test", set_name))
+        camera = self._bop.metric_inputs(set_name, self.trainer, dataloader_idx, batch, estimates,
+                                         test_metric)  # fmt: skip
+        for stage, (R_s, t_s) in estimates.items():
+            self._update_pose_metric(_stage_name(stage, set_name), R_s, t_s, batch, **camera[stage])
+        self._test_poses.setdefault(set_name, []).append(poses)
         self._test_frames.setdefault(set_name, []).extend(str(f) for f in batch["frame"])
+        self._bop.record(set_name, batch, conf, seconds)
 
     # ---------------------------------------------------------------- epoch ends
     def _log_pooled(self, prefix: str, pooled: Mapping[str, Any], prog: tuple[str, ...] = ()):
@@ -422,6 +433,7 @@ class DTTDLitModule(pl.LightningModule):
 
     def on_test_epoch_start(self) -> None:
         self._test_frames, self._test_poses = {}, {}
+        self._bop.reset()
         for set_name in self.eval_sets:
             for stage in ("test", "baseline"):
                 self._metric(_stage_name(stage, set_name)).reset()
@@ -450,6 +462,7 @@ class DTTDLitModule(pl.LightningModule):
             baseline = self._metric(_stage_name("baseline", set_name)).compute()
         frames = self._gather(self._test_frames.get(set_name, []))
         poses = self._gather(self._test_poses.get(set_name, []))  # (B, 12) per batch, all ranks
+        bop_rows = self._gather(self._bop.rows(set_name))  # per instance, all ranks
         self._log_pooled(stage, results["all"])
         if baseline is not None:
             self._log_pooled(f"{stage}_baseline" if set_name else "test_baseline", baseline["all"])
@@ -461,6 +474,7 @@ class DTTDLitModule(pl.LightningModule):
             summary["paths"] = self._write_test_outputs(
                 out_dir, metric, results, per_instance, frames, baseline, poses,
                 {"eval_set": self.eval_set_labels.get(set_name, str(set_name))},
+                bop=(set_name, bop_rows),
             )  # fmt: skip
         return summary
 
@@ -474,8 +488,9 @@ class DTTDLitModule(pl.LightningModule):
         return [f for part in cast("list[list]", gathered) for f in part]
 
     def _write_test_outputs(
-        self, out_dir: Path, metric, results, per_instance, frames, baseline, poses, extra_info
-    ) -> dict[str, str]:
+        self, out_dir: Path, metric, results, per_instance, frames, baseline, poses, extra_info,
+        bop: tuple[str | None, list] | None = None,
+    ) -> dict[str, str]:  # fmt: skip
         try:
             figure = metric.plot(data=per_instance)[0]  # no sync: rank 0 alone draws
         except Exception as err:  # a plot must never lose the tables
@@ -496,6 +511,15 @@ class DTTDLitModule(pl.LightningModule):
         pose_rows = torch.cat(poses) if poses else None
         if pose_rows is not None and len(pose_rows) != len(per_instance["obj_id"]):
             pose_rows = None
+        export = None
+        if bop is not None and frames is not None and pose_rows is not None:
+            for warning in self._bop.warnings:
+                self.print(warning)
+            set_name, instances = bop
+            name = results_name(dict(self.hparams["net"]), self._datamodule(), set_name)
+            if len(instances) == len(frames):
+                export = BopExport(name, frames, per_instance["obj_id"].tolist(), pose_rows,
+                                   instances)  # fmt: skip
         paths = write_test_outputs(
             out_dir,
             results=results,
@@ -506,6 +530,7 @@ class DTTDLitModule(pl.LightningModule):
             baseline=baseline,
             run_info=run_info,
             figure=figure,
+            bop=export,
         )
         log_media(self.loggers, results, paths, key=out_dir.name)
         if figure is not None:

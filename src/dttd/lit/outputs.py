@@ -2,8 +2,9 @@
 
 ``<run>/test/``: ``metrics.json`` (``PoseMetrics.compute()`` + the baseline + run info),
 ``per_object.{md,csv,json}``, ``per_instance.csv``, ``poses.csv`` (each instance's predicted pose:
-``R`` row-major and ``t`` in metres, float32 values written exactly), ``accuracy_curve.png`` and
-``comparison.md`` (model vs the centroid + identity baseline, side by side).
+``R`` row-major and ``t`` in metres, float32 values written exactly), the same poses as a BOP
+results file under ``bop/`` (:mod:`dttd.lit.bop`), ``accuracy_curve.png`` and ``comparison.md``
+(model vs the centroid + identity baseline, side by side).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any
 
 import torch
 
+from dttd.lit.bop import BopExport
 from dttd.metrics.spec import metric, table_keys
 from dttd.utils.io import atomic_write_text
 
@@ -45,6 +47,8 @@ PER_INSTANCE_COLUMNS: tuple[tuple[str, str, int], ...] = (
     ("rot_err_shape", "rot_err_shape_deg", 4),
     ("trans_err", "trans_err", 6),
     ("mssd", "mssd", 6),
+    ("mspd", "mspd_px", 4),
+    ("vsd_recall", "vsd_recall", 4),
 )
 
 #: The figures of the model-vs-baseline comparison: the table's columns that have a direction.
@@ -133,11 +137,14 @@ def write_test_outputs(
     baseline: Mapping[str, Any] | None = None,
     run_info: Mapping[str, Any] | None = None,
     figure: Any = None,
+    bop: BopExport | None = None,
 ) -> dict[str, Path]:
     """Write the test-stage files into ``out_dir`` and return their paths by kind.
 
     ``poses (n, 12)``: each instance's predicted ``R`` (row-major) and ``t`` (m), in the order of
-    ``per_instance`` (None: no ``poses.csv``)."""
+    ``per_instance`` (None: no ``poses.csv``). ``bop``: the same poses with their BOP ids, scores
+    and times (None: no ``bop/``). A ``per_instance`` without a column (``mspd``, ``vsd_recall``)
+    leaves that column empty."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
@@ -180,7 +187,10 @@ def write_test_outputs(
                     frames[i] if frames is not None else "",
                     cls,
                     class_names.get(cls, str(cls)),
-                    *(f"{float(inst[k][i]):.{d}f}" for k, _, d in PER_INSTANCE_COLUMNS),
+                    *(
+                        f"{float(inst[k][i]):.{d}f}" if k in inst else ""
+                        for k, _, d in PER_INSTANCE_COLUMNS
+                    ),
                 ]
             )
 
@@ -200,6 +210,8 @@ def write_test_outputs(
                      class_names.get(cls, str(cls)), *(f"{v:.9g}" for v in row)]
                 )  # fmt: skip
 
+    if bop is not None:
+        paths.update(bop.write(out))
     if baseline is not None:
         paths["comparison"] = out / "comparison.md"
         atomic_write_text(paths["comparison"], comparison_markdown(results["all"], baseline["all"]))

@@ -3,6 +3,8 @@
 ``dttd.metrics.functional`` has the pure torch functions; ``PoseMetrics`` accumulates them over an
 evaluation (DDP-safe) and returns the pooled, per-object and mean-of-objects tables;
 ``dttd.metrics.spec`` is the table of reported figures (label, decimals, unit, direction).
+BOP's scores (docs/BOP_SCORES.md): MSSD and MSPD in ``functional``, VSD in ``dttd.metrics.vsd``
+with the point-splat depth renderer of ``dttd.metrics.render``.
 """
 
 from dttd.metrics.functional import accuracy_curve, add, add_s, adds, auc, rate

@@ -17,6 +17,10 @@ object-sized (better float32 precision than camera coordinates).
   CPU threads. This avoids building one tree per pose, the usual (bop_toolkit) implementation.
 * ``"torch"`` (any device, the default on CUDA): blocked ``torch.cdist`` with direct differences
   (not the ``|a|^2 + |b|^2 - 2ab`` expansion, which loses digits) and ``min``.
+
+Over 500 lines, one job: every per-instance pose error of the metric table (ADD, ADD-S, the
+rotation errors, MSSD, MSPD) and their summaries, small pure functions sharing one set of input
+checks and chunking helpers; VSD, which needs renders, is :mod:`dttd.metrics.vsd`.
 """
 
 from __future__ import annotations
@@ -37,8 +41,11 @@ __all__ = [
     "adds",
     "auc",
     "median",
+    "mspd",
+    "mspd_recall",
     "mssd",
     "mssd_recall",
+    "project_points",
     "rate",
     "rotation_error_deg",
     "rotation_error_sym_deg",
@@ -47,6 +54,10 @@ __all__ = [
 
 #: BOP's MSSD thresholds, as fractions of the object diameter (0.05, 0.10, ..., 0.50).
 MSSD_THRESHOLDS = tuple(round(0.05 * k, 2) for k in range(1, 11))
+#: BOP's MSPD thresholds, pixels at an image width of :data:`MSPD_REFERENCE_WIDTH` (5, ..., 50).
+MSPD_THRESHOLDS_PX = tuple(float(5 * k) for k in range(1, 11))
+#: The image width (pixels) at which the MSPD thresholds hold; they scale with the width.
+MSPD_REFERENCE_WIDTH = 640.0
 
 # Upper bound on the size of the largest temporary: point pairs held at once by the torch
 # backend, or query points by the KD-tree backend and the transforms. 2**20 pairs of float32 is
@@ -376,6 +387,88 @@ def mssd_recall(mssd_values, diameters, thresholds: tuple[float, ...] = MSSD_THR
     if e.numel() == 0:
         return float("nan")
     recalls = [float((e < tau * d).to(torch.float64).mean()) for tau in thresholds]
+    return 100.0 * sum(recalls) / len(recalls)
+
+
+def project_points(K: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Pinhole projection (bop_toolkit ``misc.project_pts``): ``K (..., 3, 3)`` and camera-frame
+    ``points (..., M, 3)`` (metres) -> ``(..., M, 2)`` pixel coordinates ``(u, v)`` (column,
+    row; pixel centres at integers). A point on the camera plane gives inf / NaN."""
+    x = points @ K.transpose(-1, -2)
+    return x[..., :2] / x[..., 2:]
+
+
+def mspd(
+    R_pred: torch.Tensor,
+    t_pred: torch.Tensor,
+    R_gt: torch.Tensor,
+    t_gt: torch.Tensor,
+    K: torch.Tensor,
+    points: torch.Tensor,
+    symmetries: torch.Tensor,
+    *,
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+) -> torch.Tensor:
+    """MSPD, the BOP Maximum Symmetry-aware Projection Distance:
+    ``min_k max_x ||proj(K, R_pred x + t_pred) - proj(K, R_gt (S_R,k x + S_t,k) + t_gt)||``.
+
+    Args:
+        R_pred, R_gt: ``(B, 3, 3)``; t_pred, t_gt: ``(B, 3)`` metres.
+        K: ``(B, 3, 3)`` or ``(3, 3)`` camera intrinsics (pixels).
+        points: ``(M, 3)`` model points (object frame, metres), shared or ``(B, M, 3)``.
+        symmetries: ``(K, 4, 4)`` shared or ``(B, K, 4, 4)`` symmetry transforms (metres),
+            identity included.
+        chunk_size: about this many projected points are held at once.
+    Returns:
+        ``(B,)`` pixels; NaN where a pose is not finite.
+    """
+    B, M = _check_inputs(R_pred, t_pred, R_gt, t_gt, points)
+    S = _check_symmetries(symmetries, B).to(R_pred.dtype)
+    if K.shape == (3, 3):
+        K = K.expand(B, 3, 3)
+    if tuple(K.shape) != (B, 3, 3):
+        raise ValueError(f"K must be (3, 3) or (B={B}, 3, 3), got {tuple(K.shape)}")
+    K = K.to(R_pred.dtype)
+    n_sym = S.shape[1]
+    out = []
+    for sl in _instance_chunks(B, (n_sym + 1) * M, chunk_size):
+        p = _points_of(points, sl)
+        est = project_points(K[sl, None], transform_points(R_pred[sl], t_pred[sl], p)[:, None])
+        Rs = R_gt[sl, None] @ S[sl, :, :3, :3]  # (b, K, 3, 3) the equivalent ground truths
+        ts = t_gt[sl, None] + (R_gt[sl, None] @ S[sl, :, :3, 3:]).squeeze(-1)  # (b, K, 3)
+        p = p[:, None] if p.ndim == 3 else p  # (b, 1, M, 3) or (M, 3)
+        gt = project_points(K[sl, None], p @ Rs.transpose(-1, -2) + ts.unsqueeze(-2))
+        out.append((est - gt).norm(dim=-1).amax(dim=-1).amin(dim=-1))  # (b, K, M) -> (b,)
+    if not out:
+        return R_pred.new_zeros(0)
+    finite = _finite_instances(R_pred, t_pred, R_gt, t_gt, points)
+    return torch.cat(out).masked_fill(~finite, float("nan"))
+
+
+def mspd_recall(
+    mspd_values,
+    image_widths,
+    thresholds: tuple[float, ...] = MSPD_THRESHOLDS_PX,
+    reference_width: float = MSPD_REFERENCE_WIDTH,
+) -> float:
+    """BOP's average recall of MSPD (``AR_MSPD``, x100): the mean over ``thresholds`` of the
+    share of instances with ``MSPD * reference_width / image_width < threshold``.
+
+    Args:
+        mspd_values: ``(n,)`` per-instance MSPD, pixels (non-finite = failure, kept in the count).
+        image_widths: ``(n,)`` the width of each instance's image, pixels.
+        thresholds: pixels at ``reference_width`` (BOP: 5, 10, ..., 50 at 640).
+    Returns:
+        Percentage in ``[0, 100]``; NaN for no instances.
+    """
+    e = _as_distances(mspd_values)
+    w = _as_distances(image_widths)
+    if e.numel() != w.numel():
+        raise ValueError(f"{e.numel()} MSPD values for {w.numel()} image widths")
+    if e.numel() == 0:
+        return float("nan")
+    scaled = e * (reference_width / w)
+    recalls = [float((scaled < th).to(torch.float64).mean()) for th in thresholds]
     return 100.0 * sum(recalls) / len(recalls)
 
 

@@ -23,6 +23,8 @@ from dttd.metrics.functional import (
     adds,
     auc,
     median,
+    mspd,
+    mspd_recall,
     mssd,
     mssd_recall,
     rate,
@@ -30,6 +32,7 @@ from dttd.metrics.functional import (
     rotation_error_sym_deg,
     translation_error,
 )
+from dttd.metrics.vsd import VSD_TAUS, instance_vsd_recall, vsd_recall
 from dttd.symmetry import ObjectInfo, object_diameter, symmetry_transforms
 
 __all__ = ["DISTANCES", "POSE_ERRORS", "PoseMetrics", "flatten_metrics"]
@@ -42,6 +45,12 @@ DISTANCES = ("add", "adds", "add_s")
 POSE_ERRORS = ("rot_err", "rot_err_sym", "rot_err_shape", "trans_err")
 # BOP's MSSD (metres, over the appearance symmetries) and the instance's object diameter.
 SURFACE_ERRORS = ("mssd", "diameter")
+# BOP's MSPD (pixels, over the appearance symmetries) and the width of the instance's image
+# (pixels); NaN where the update had no camera.
+PROJECTION_ERRORS = ("mspd", "image_width")
+# Per-instance states: every one (n,), except "vsd", held flat (n * T,), instance-major.
+_STATES = ("obj_id", *DISTANCES, *POSE_ERRORS, *SURFACE_ERRORS, *PROJECTION_ERRORS, "vsd",
+           "depth_add")  # fmt: skip
 
 
 def _threshold_key(threshold_m: float) -> str:
@@ -74,9 +83,12 @@ class PoseMetrics(Metric):
         strict: rates count ``d < threshold`` (True, the usual "< 2 cm") or ``d <= threshold``.
         max_threshold: upper end of the AUC, metres (0.1 in the YCB-Video protocol).
         adds_backend, chunk_size: passed to :func:`dttd.metrics.functional.adds`.
-        with_mssd: compute MSSD and report ``mssd_ar`` (False: neither, e.g. during training's
-            validation, where its maximum over every symmetric copy is a sizeable share of a
-            pass and no decision reads it).
+        with_mssd: compute BOP's scores: MSSD (``mssd_ar``) always, MSPD (``mspd_ar``) and VSD
+            (``vsd_ar``) for the updates that give a camera / VSD errors, and ``bop_ar`` (their
+            mean) where all three are reported. False: none of them, e.g. during training's
+            validation, where MSSD's maximum over every symmetric copy is a sizeable share of a
+            pass and no decision reads them.
+        vsd_taus: the misalignment tolerances of the VSD errors ``update`` receives (BOP's).
 
     Distances are computed and stored in float64. Instances with ``valid=False`` (lost detections)
     or a non-finite predicted pose get infinite distances: they are failures, kept in every count.
@@ -102,10 +114,12 @@ class PoseMetrics(Metric):
         adds_backend: str = "auto",
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         with_mssd: bool = True,
+        vsd_taus: Sequence[float] = VSD_TAUS,
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
         self.with_mssd = bool(with_mssd)
+        self.vsd_taus = tuple(float(x) for x in vsd_taus)
         if not model_points:
             raise ValueError("model_points is empty: give the eval point set of every class")
         self.class_indices = sorted(int(k) for k in model_points)
@@ -142,7 +156,7 @@ class PoseMetrics(Metric):
         self.max_threshold = float(max_threshold)
         self.adds_backend = adds_backend
         self.chunk_size = chunk_size
-        for name in ("obj_id", *DISTANCES, *POSE_ERRORS, *SURFACE_ERRORS, "depth_add"):
+        for name in _STATES:
             self.add_state(name, default=[], dist_reduce_fx="cat")
         # Every state is float64 (obj_id too: exact for class indices), so that the empty tensor
         # torchmetrics substitutes for a rank without instances has the states' dtype.
@@ -168,6 +182,9 @@ class PoseMetrics(Metric):
         obj_id: torch.Tensor,
         depth_add: torch.Tensor | None = None,
         valid: torch.Tensor | None = None,
+        K: torch.Tensor | None = None,
+        image_width: torch.Tensor | None = None,
+        vsd: torch.Tensor | None = None,
     ) -> None:
         """Add a batch of instances.
 
@@ -176,6 +193,11 @@ class PoseMetrics(Metric):
             obj_id: ``(B,)`` 0-based class indices.
             depth_add: ``(B,)`` per-instance depth-ADD, metres (NaN where unknown), or None.
             valid: ``(B,)`` bool, False for a lost detection (a failure), or None (all valid).
+            K: ``(B, 3, 3)`` each instance's camera, with ``image_width (B,)`` (pixels) of its
+                image: gives MSPD (with ``with_mssd``). None: no MSPD for these instances.
+            vsd: ``(B, T)`` each instance's VSD errors at ``vsd_taus``
+                (:func:`dttd.metrics.vsd.vsd`; the metric has no images to render them), or
+                None.
         """
         device = self.device
         R_pred, t_pred, R_gt, t_gt = (
@@ -215,8 +237,27 @@ class PoseMetrics(Metric):
 
         distances = {
             name: torch.full((B,), math.inf, dtype=torch.float64, device=device)
-            for name in (*DISTANCES, *POSE_ERRORS, "mssd")
+            for name in (*DISTANCES, *POSE_ERRORS, "mssd", "mspd")
         }
+        T = len(self.vsd_taus)
+        camera = self.with_mssd and K is not None
+        if camera:
+            K = torch.as_tensor(K).detach().to(device, torch.float64).reshape(-1, 3, 3)
+            if image_width is None:
+                raise ValueError("K needs image_width (pixels) for MSPD's thresholds")
+            width = torch.as_tensor(image_width).detach().to(device, torch.float64).reshape(-1)
+            if K.shape[0] != B or width.numel() != B:
+                raise ValueError(f"K and image_width must have {B} entries")
+        else:
+            width = torch.full((B,), math.nan, dtype=torch.float64, device=device)
+            distances["mspd"][:] = math.nan
+        if self.with_mssd and vsd is not None:
+            vsd_e = torch.as_tensor(vsd).detach().to(device, torch.float64)
+            if tuple(vsd_e.shape) != (B, T):
+                raise ValueError(f"vsd must be (B={B}, T={T}), got {tuple(vsd_e.shape)}")
+            vsd_e = torch.where(ok[:, None], vsd_e, torch.full_like(vsd_e, math.inf))
+        else:
+            vsd_e = torch.full((B, T), math.nan, dtype=torch.float64, device=device)
         diameter = torch.full((B,), math.nan, dtype=torch.float64, device=device)
         for k in obj_id.unique().tolist():
             if k in self.diameters:
@@ -235,6 +276,10 @@ class PoseMetrics(Metric):
                 distances["mssd"][idx] = mssd(*args, appearance, chunk_size=self.chunk_size)
             else:
                 distances["mssd"][idx] = math.nan
+            if camera:
+                assert K is not None
+                distances["mspd"][idx] = mspd(R_pred[idx], t_pred[idx], R_gt[idx], t_gt[idx],
+                                              K[idx], pts, appearance, chunk_size=self.chunk_size)  # fmt: skip
             distances["rot_err_sym"][idx] = rotation_error_sym_deg(
                 R_pred[idx], R_gt[idx], appearance
             )
@@ -242,20 +287,23 @@ class PoseMetrics(Metric):
         distances["rot_err"][ok] = rotation_error_deg(R_pred[ok], R_gt[ok])
         distances["trans_err"][ok] = translation_error(t_pred[ok], t_gt[ok])
         distances["diameter"] = diameter
+        distances["image_width"] = width
+        distances["vsd"] = vsd_e.reshape(-1)
         self.obj_id.append(obj_id.to(torch.float64))
-        for name in (*DISTANCES, *POSE_ERRORS, *SURFACE_ERRORS):
+        for name in (*DISTANCES, *POSE_ERRORS, *SURFACE_ERRORS, *PROJECTION_ERRORS, "vsd"):
             getattr(self, name).append(distances[name])
         self.depth_add.append(depth_add)
 
     def _states(self) -> dict[str, torch.Tensor]:
         """The accumulated per-instance tensors, concatenated (as seen after a sync)."""
         out = {}
-        for name in ("obj_id", *DISTANCES, *POSE_ERRORS, *SURFACE_ERRORS, "depth_add"):
+        for name in _STATES:
             value = getattr(self, name)
             if isinstance(value, list) and not value:
                 value = torch.zeros(0, dtype=torch.float64, device=self.device)
             out[name] = dim_zero_cat(value)
         out["obj_id"] = out["obj_id"].long()
+        out["vsd"] = out["vsd"].reshape(-1, len(self.vsd_taus))  # (n, T)
         return out
 
     def _block(self, states: dict[str, torch.Tensor], with_depth: bool = True) -> dict[str, float]:
@@ -270,6 +318,13 @@ class PoseMetrics(Metric):
             block[f"{name}_median"] = median(states[name])
         if self.with_mssd:
             block["mssd_ar"] = mssd_recall(states["mssd"], states["diameter"])
+            # MSPD and VSD where every instance had their inputs (NaN marks an update without)
+            if not bool(states["image_width"].isnan().any()):
+                block["mspd_ar"] = mspd_recall(states["mspd"], states["image_width"])
+            if not bool(states["vsd"].isnan().any()):
+                block["vsd_ar"] = vsd_recall(states["vsd"])
+            if "mspd_ar" in block and "vsd_ar" in block:
+                block["bop_ar"] = (block["vsd_ar"] + block["mssd_ar"] + block["mspd_ar"]) / 3.0
         block["count"] = int(states["obj_id"].numel())
         if with_depth:
             block["depth_add"] = _mean_sorted(states["depth_add"])
@@ -284,7 +339,10 @@ class PoseMetrics(Metric):
             (0-100), ``{add,adds,add_s}_lt_{1cm,2cm}`` (percent), ``rot_err_median``,
             ``rot_err_sym_median`` (appearance-symmetry-aware), ``rot_err_shape_median``
             (shape-symmetry-aware; all degrees), ``trans_err_median`` (metres), ``mssd_ar`` (BOP's
-            AR_MSSD, 0-100), failures counted as infinite errors, ``count`` and ``depth_add``
+            AR_MSSD, 0-100), with cameras ``mspd_ar`` (AR_MSPD), with VSD errors ``vsd_ar``
+            (AR_VSD) and with both ``bop_ar`` (BOP's AR, their mean with AR_MSSD; 0-100; none of
+            the four without ``with_mssd``), failures counted as infinite errors, ``count`` and
+            ``depth_add``
             (mean of the finite per-instance values, metres, NaN if none). ``all`` pools every
             instance (one AUC over all of them); ``per_object`` has the classes with at least one
             instance, in class order; ``per_family`` pools the instances of each object family
@@ -333,11 +391,17 @@ class PoseMetrics(Metric):
 
         Returns:
             ``obj_id`` (n,) int64, ``add, adds, add_s, trans_err, mssd, diameter, depth_add`` (n,)
-            float64 metres and ``rot_err, rot_err_sym, rot_err_shape`` (n,) degrees (inf for
-            failures, NaN depth-ADD where unknown), in update order, rank by rank.
+            float64 metres, ``rot_err, rot_err_sym, rot_err_shape`` (n,) degrees, ``mspd`` and
+            ``image_width`` (n,) pixels, ``vsd`` (n, T) errors at ``vsd_taus`` and
+            ``vsd_recall`` (n,): each instance's share of BOP's (tau, theta) pairs it passes
+            (0..1; its mean over instances is AR_VSD / 100). Inf for failures; NaN where not
+            computed (depth-ADD unknown, no camera or VSD for the instance). In update order, rank
+            by rank.
         """
         with self.sync_context(should_sync=self._to_sync, should_unsync=True):
-            return {name: value.clone() for name, value in self._states().items()}
+            out = {name: value.clone() for name, value in self._states().items()}
+        out["vsd_recall"] = instance_vsd_recall(out["vsd"])
+        return out
 
     def plot(
         self,

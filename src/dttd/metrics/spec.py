@@ -61,6 +61,10 @@ METRICS: tuple[MetricSpec, ...] = (
     MetricSpec("rot_err_shape_median", "R err shape-sym. median (deg)", 1, "deg", False),
     MetricSpec("trans_err_median", "t err median (m)", 4, "m", False),
     MetricSpec("mssd_ar", "AR MSSD", 2, "x100", True),
+    # Test stage only, with the cameras and depth images of the test frames (docs/BOP_SCORES.md).
+    MetricSpec("mspd_ar", "AR MSPD", 2, "x100", True),
+    MetricSpec("vsd_ar", "AR VSD", 2, "x100", True),
+    MetricSpec("bop_ar", "AR (BOP)", 2, "x100", True),
     MetricSpec("depth_add", "depth-ADD (m)", 4, "m", None, logged=False),
 )
 
@@ -70,8 +74,10 @@ _BY_KEY = {m.key: m for m in METRICS}
 PAPER_KEYS: tuple[str, ...] = ("add_auc", "adds_auc", "add_lt_1cm", "adds_lt_1cm")
 
 #: Measured sweep-table columns beyond the paper's (it publishes none of them): the rotation
-#: error that forgives the objects' appearance symmetries, and BOP's AR MSSD.
-SWEEP_EXTRA_KEYS: tuple[str, ...] = ("rot_err_sym_median", "mssd_ar")
+#: error that forgives the objects' appearance symmetries, and BOP's average recalls (AR MSSD,
+#: AR MSPD, AR VSD and their mean, BOP's AR; a job written before a figure existed shows none).
+SWEEP_EXTRA_KEYS: tuple[str, ...] = ("rot_err_sym_median", "mssd_ar", "mspd_ar", "vsd_ar",
+                                     "bop_ar")  # fmt: skip
 
 
 def metric(key: str) -> MetricSpec:

@@ -92,13 +92,14 @@ class DTTDNet(SymmetryCopies, nn.Module):
     head_context: the pose heads also see the fused features pooled over the instance's points
         (mean and max, as DenseFusion's per-point features carry its global feature). Off in
         the paper. At CPU widths the per-point features alone did not carry a box's yaw to
-        the rotation head although their pooled form does (``tools/probe_rotation_features.py``).
+        the rotation head although their pooled form does (a probe on frozen features:
+        ``git show 22ade90:tools/probe_rotation_features.py``, retired).
     head_norm: standardise every channel of the pose heads' input (a BatchNorm without scale
         and shift, running statistics in evaluation) before the heads. Off in the paper, on in
         the CPU preset. The fused features' channels, their pooled maxima above all, have
         offsets and scales far from what an MLP's default initialisation expects; a probe that
-        reads a box's yaw from them standardises its input (``tools/probe_rotation_features.py``,
-        ``--raw`` without: worse).
+        reads a box's yaw from them standardises its input (the same retired probe with ``--raw``
+        without: worse; docs/results/main_job_history.md).
     rotation_repr: ``"quat"`` (the paper's quaternion) or ``"6d"`` (the continuous 6D form;
         the output then also has ``rot``).
     center_points: feed the geometry branch the points minus their per-axis median (the
@@ -134,6 +135,10 @@ class DTTDNet(SymmetryCopies, nn.Module):
     copy_inlier_radius: with ``copy_classifier="appearance"``, > 0 (m): only the points within
         that distance of the object's model surface under the pose vote for the copy and fit the
         field (LiDAR's flying pixels and background pixels do not); 0: every voting point.
+    copy_search_offset: with ``copy_classifier="appearance"``, > 0 (m): in eval mode each copy
+        is scored by the best of its votes under the raw pose and under the pose shifted that
+        far along each object axis (a translation a centimetre off reads another part of the
+        print); ``copy_search_copies`` > 0: only that many best copies are searched.
     decoder_init_scale: initial gain of the decoder's final LayerNorm (1.0 as official: the
         reconstruction starts with a spread of about 1 m against centimetre-sized objects, and
         the Chamfer term dominates the first part of training; e.g. 0.03 starts it object-sized).
@@ -187,6 +192,8 @@ class DTTDNet(SymmetryCopies, nn.Module):
         copy_points_eval: int = 0,
         copy_fit_pose: str = "raw",
         copy_inlier_radius: float = 0.0,
+        copy_search_offset: float = 0.0,
+        copy_search_copies: int = 0,
     ):
         super().__init__()
         if modality_layers < 0 or pointwise_layers < 0 or modality_layers + pointwise_layers == 0:
@@ -266,6 +273,8 @@ class DTTDNet(SymmetryCopies, nn.Module):
                     points=copy_points,
                     inlier_radius=copy_inlier_radius,
                     eval_points=copy_points_eval,
+                    search_offset=copy_search_offset,
+                    search_copies=copy_search_copies,
                 )
             else:
                 self.symmetry_head = ClassHead(

@@ -131,12 +131,20 @@ class AppearanceCopyClassifier(_CopyField):
     ``eval_points`` > 0: how many points vote in eval mode (validation, test, inference,
     export); 0: ``points`` as in training.
 
+    ``search_offset`` (m) > 0, in eval mode: each copy's logit is the best of 7 votes, the raw
+    pose's and the pose shifted by that distance along each object axis both ways (the vote
+    reads the print where the points land, so a translation off by a centimetre reads another
+    part of it; ``tools/probe_vote_translation.py``). The fit stays the raw pose's.
+    ``search_copies`` > 0: only the copies with the best raw logits (that many per instance)
+    are searched, the others keep their raw logit (a can has 72 copies, a box 4).
+
     ``inlier_radius`` (m) > 0: only the points within that distance of the object's surface
     under the pose vote and fit (the means above become means over those points). A LiDAR
     crop's points include flying pixels at the object's edges and background pixels (about a
     fifth lie over 1 cm from the surface under the ground truth on the tabletop data,
-    ``tools/probe_point_outliers.py``), where the field extrapolates differently under each
-    copy and the pixel is not the object's colour. The distance is the same under every copy
+    ``tools/probe_point_outliers.py``, retired: ``git show 22ade90:tools/probe_point_outliers.py``),
+    where the field extrapolates differently under each copy and the pixel is not the object's
+    colour. The distance is the same under every copy
     (shape symmetries map the surface onto itself). The surface is ``surface_points`` of each
     class's model points, a buffer filled by :meth:`set_surface` (saved with the weights); a
     class without them, or an instance with no point that near, keeps all its points.
@@ -156,13 +164,17 @@ class AppearanceCopyClassifier(_CopyField):
         inlier_radius: float = 0.0,
         surface_points: int = 1024,
         eval_points: int = 0,
+        search_offset: float = 0.0,
+        search_copies: int = 0,
     ):
         super().__init__(points, frequencies, length)
-        if inlier_radius < 0 or surface_points < 1 or eval_points < 0:
+        if min(inlier_radius, eval_points, search_offset, search_copies) < 0 or surface_points < 1:
             raise ValueError(
-                f"need inlier_radius >= 0, surface_points >= 1 and eval_points >= 0, got "
-                f"{inlier_radius}, {surface_points}, {eval_points}"
+                f"need inlier_radius, eval_points, search_offset, search_copies >= 0 and "
+                f"surface_points >= 1, got {inlier_radius}, {eval_points}, {search_offset}, "
+                f"{search_copies}, {surface_points}"
             )
+        self.search_offset, self.search_copies = float(search_offset), int(search_copies)
         self.eval_points = int(eval_points) or self.points
         self.embed = nn.Embedding(num_classes, class_dim)
         self.field = ClassHead(3 + 6 * frequencies + class_dim, num_classes, 3, (width, width))
@@ -224,10 +236,35 @@ class AppearanceCopyClassifier(_CopyField):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         P = self.voting_points()
         colours, points = colours[:, :P], points[:, :P]
-        B, N, _ = points.shape
-        K = copies.shape[1]
         local = self.local_coordinates(points, R, t)  # (B, N, 3)
         w = self.inlier_weights(local, obj_id)[:, None, :, None]  # (B, 1, N, 1)
+        logits, fit = self._vote(colours, local, w, copies, obj_id, valid)
+        if self.search_offset > 0 and not self.training:
+            searched = self._searched_copies(logits, valid)
+            best = logits
+            eye = torch.eye(3, dtype=local.dtype, device=local.device) * self.search_offset
+            for shift in torch.cat([eye, -eye]):  # a pose shifted by +-offset along each axis
+                shifted, _ = self._vote(colours, local - shift, w, copies, obj_id, searched)
+                best = torch.maximum(best, shifted)
+            logits = best if searched is None else torch.where(searched, best, logits)
+        return logits, fit
+
+    def _searched_copies(self, logits, valid) -> torch.Tensor | None:
+        """``(B, K)`` bool: the copies the translation search re-scores (``valid``'s, or the
+        ``search_copies`` best of them by the raw ``logits``); None: every copy (an export)."""
+        if valid is None or torch.compiler.is_exporting():
+            return None
+        if self.search_copies <= 0 or self.search_copies >= logits.shape[1]:
+            return valid
+        ranked = logits.masked_fill(~valid, float("-inf")).topk(self.search_copies, dim=1)
+        top = torch.zeros_like(valid).scatter(1, ranked.indices, True)
+        return top & valid
+
+    def _vote(self, colours, local, w, copies, obj_id, valid) -> tuple[torch.Tensor, torch.Tensor]:
+        """Logits and fits ``(B, K)`` of the pose-frame points ``local (B, N, 3)`` (m) with
+        inlier weights ``w (B, 1, N, 1)``."""
+        B, N, _ = local.shape
+        K = copies.shape[1]
         if valid is None or torch.compiler.is_exporting():
             at = self.under_copies(local, copies)  # (B, K, N, 3)
             pred = self.colour_at(at.reshape(B, K * N, 3), obj_id).view(B, K, N, 3)
@@ -339,7 +376,8 @@ class SymmetryCopies:
     under copies k and j (set from the data, saved with the weights; a class without one falls
     back to the argmax), so that copies which agree on what matters for ADD (a marker's ends,
     whatever its roll) count together. Measured on the main job's checkpoint it is not better
-    (``tools/copy_decision.py``: ADD AUC 55.46 against 55.93), hence not the default.
+    (``tools/copy_decision.py``, retired: ``git show 22ade90:tools/copy_decision.py``; ADD AUC
+    55.46 against 55.93), hence not the default.
     """
 
     symmetry_table: torch.Tensor

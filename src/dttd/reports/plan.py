@@ -28,7 +28,9 @@ MEASURED_JOB_SECONDS: dict[str, float] = {
 }
 #: Local jobs at once (``--workers``) by default, at most one per usable core. On the 2-core
 #: development machine two single-threaded jobs get more done than one job with two threads
-#: (``tools/probe_sweep_threads.py`` measures it); a GPU job (paper) takes the whole device.
+#: (docs/results/cpu/README.md, "Wall times"; the probe, ``tools/probe_sweep_threads.py``, is
+#: retired: ``git show 22ade90:tools/probe_sweep_threads.py``); a GPU job (paper) takes the
+#: whole device.
 DEFAULT_WORKERS: dict[str, int] = {"cpu": 2, "smoke": 2, "tiny": 1, "paper": 1}
 #: Seconds to generate one synthetic dataset at each scale (the first job on it pays them):
 #: cpu: 500 frames of 320x240 in 16-17 s with 2 workers, plus indexing.

@@ -403,6 +403,24 @@ def _job_seconds(directory: Path) -> float | None:
     return round(end - start, 1) if end >= start else None
 
 
+#: launcher name prefix -> the Hydra plugin module it needs (pyproject.toml's ``launchers`` extra)
+LAUNCHER_PLUGINS = {"joblib": "hydra_plugins.hydra_joblib_launcher",
+                    "slurm": "hydra_plugins.hydra_submitit_launcher",
+                    "submitit": "hydra_plugins.hydra_submitit_launcher"}  # fmt: skip
+
+
+def check_launcher_installed(launcher: str) -> None:
+    """Refuse, before any job is prepared, a launcher whose Hydra plugin is not installed."""
+    import importlib.util
+
+    for prefix, module in LAUNCHER_PLUGINS.items():
+        if launcher.startswith(prefix) and importlib.util.find_spec(module) is None:
+            raise ValueError(
+                f"--launcher {launcher} needs the Hydra plugin {module}, which is not installed: "
+                "pip install -e '.[launchers]' (make install includes it)"
+            )
+
+
 def launch_batch(
     plan: Plan,
     root: Path,
@@ -417,6 +435,7 @@ def launch_batch(
     """
     if not options.launcher:
         raise ValueError("launch_batch needs options.launcher (e.g. joblib, submitit_slurm)")
+    check_launcher_installed(options.launcher)
     launches = Path(root) / "launches"
     launches.mkdir(parents=True, exist_ok=True)
     stamp = time.strftime("%Y%m%d-%H%M%S")

@@ -1,6 +1,6 @@
 # DTTDNet at the CPU preset (experiment=cpu): the paper's structure at reduced widths, plus the
 # rotation recipe (docs/results/main_job_history.md, "What it learns and what not yet" and the
-# recipe table; tools/rotation_recipe.py ablates each lever). Merged into `model` by every
+# recipe table; sweeps/main_job/rotation_recipe.yaml ablates each lever). Merged into `model` by every
 # DTTDNet variant file; the variant's own keys win.
 rgb_base_width: 8
 psp_channels: 64

@@ -1,4 +1,5 @@
-"""CLI: ``python -m dttd.data.synthetic --root DIR [--train N --val N --test N --strength S ...]``."""
+"""CLI: ``python -m dttd.data.synthetic --root DIR [--train N --val N --test N --strength S ...]
+[--bop-root DIR]``."""
 
 from __future__ import annotations
 
@@ -29,6 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--workers", type=int, default=2, help="parallel processes")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--bop-root", default=None, metavar="DIR",
+                   help="also write the dataset in the BOP layout under DIR (docs/BOP.md)")  # fmt: skip
     return p
 
 
@@ -42,6 +45,12 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     root = generate_dataset(a.root, cfg, workers=a.workers, progress=not a.no_progress)
     print(f"{root}: config {config_hash(cfg)} done in {time.perf_counter() - t0:.1f} s")
+    if a.bop_root:
+        from .bop_export import export_bop
+
+        t0 = time.perf_counter()
+        bop_root = export_bop(root, a.bop_root, progress=not a.no_progress)
+        print(f"{bop_root}: BOP layout written in {time.perf_counter() - t0:.1f} s")
 
 
 if __name__ == "__main__":

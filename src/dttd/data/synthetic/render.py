@@ -10,11 +10,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cache
+from typing import Any
 
 import cv2
 import numpy as np
-from embreex import rtcore_scene
-from embreex.mesh_construction import TriangleMesh
 from trimesh.visual import ColorVisuals
 
 from dttd.geometry import pose_matrix_np, random_rotation_np
@@ -375,10 +374,22 @@ def _unit_rays(K: tuple, size: tuple[int, int]) -> np.ndarray:
     return (dirs / np.linalg.norm(dirs, axis=1, keepdims=True)).astype(np.float32)
 
 
+#: What the generator needs beyond the core install (pyproject.toml's ``synthetic`` extra).
+EMBREE_MISSING = (
+    "the synthetic generator ray-casts with embree, which is not installed: "
+    "pip install -e '.[synthetic]' (make install includes it), or train on a real dataset"
+)
+
+
 @cache
-def _object_bvh(obj_id: int) -> rtcore_scene.EmbreeScene:
+def _object_bvh(obj_id: int) -> Any:
     """Embree scene of one object in its own frame, built once per process: building a BVH
     costs far more than casting a frame's rays, so rays are moved into each object's frame."""
+    try:  # an extra: reading real datasets needs no ray caster
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+    except ImportError as err:
+        raise ImportError(EMBREE_MISSING) from err
     m = build_object_mesh(obj_id)
     scene = rtcore_scene.EmbreeScene()
     TriangleMesh(scene=scene, vertices=m.vertices.astype(np.float32),
