@@ -198,10 +198,10 @@ def average_recall(
             for obj_id, count in per_obj.items():
                 ests = sorted(by_image_obj.get((scene_id, im_id, obj_id), []),
                               key=lambda e: e.score, reverse=True)[:count]  # fmt: skip
+                # As bop_toolkit's pose matching: an estimate may match any annotated instance
+                # of its object in the image (every GT is valid in BOP 2019); the inst_count
+                # best-scored estimates are the ones considered.
                 candidates = [k for k, g in enumerate(image_gts) if g.obj_id == obj_id]
-                # BOP's localisation: the inst_count most visible GT instances are the targets;
-                # with no visibility here, the first inst_count annotated ones.
-                candidates = candidates[:count]
                 taken: set[int] = set()
                 for e in ests:
                     best, best_err = -1, th

@@ -247,3 +247,53 @@ def test_index_cache_follows_an_edited_scene(written, tmp_path):
     info_file.write_text(json.dumps(info))
     edited = BOPDataset(root, "test", **options)
     assert len(edited) == 6 and edited.skipped == {"not_visible": 2}
+
+
+def test_reported_ar_mssd_equals_the_toolkit_definitions_on_the_independent_tree(written, tmp_path):
+    """Poses near the ground truth (errors spread over the thresholds) on the independently
+    written tree, through the test stage's path (cameras and depth from the dataset,
+    PoseMetrics, the results file); the file is scored against the tree's own JSON files by
+    ``tools/score_bop_csv.py``, which shares no code with the platform."""
+    from dttd.lit.bop import BopExport, FrameSource, frame_inputs
+    from dttd.metrics import PoseMetrics
+
+    tools = Path(__file__).resolve().parents[2] / "tools"
+    spec = importlib.util.spec_from_file_location(
+        "score_bop_csv_for_bop", tools / "score_bop_csv.py"
+    )
+    assert spec is not None and spec.loader is not None
+    scorer = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = scorer  # its dataclasses look their module up there
+    spec.loader.exec_module(scorer)
+    root, _ = written
+    ds = BOPDataset(root, "test", targets_file="auto", **SMALL)  # the tree's targets file
+    recs = list(ds.records)
+    valid = torch.tensor([bool(r.valid) for r in recs])
+    n = len(recs)
+    g = torch.Generator().manual_seed(1)
+    R_gt = torch.tensor(np.array([r.R for r in recs]), dtype=torch.float64)
+    t_gt = torch.tensor(np.array([r.t for r in recs]), dtype=torch.float64)
+    scale = torch.linspace(0.0, 0.03, n, dtype=torch.float64)[:, None]
+    w = torch.randn(n, 3, generator=g, dtype=torch.float64) * scale * 5.0  # axis * angle (rad)
+    zero = torch.zeros(n, dtype=torch.float64)
+    skew = torch.stack([zero, -w[:, 2], w[:, 1], w[:, 2], zero, -w[:, 0], -w[:, 1], w[:, 0],
+                        zero], 1).reshape(n, 3, 3)  # fmt: skip
+    R_pred = (torch.linalg.matrix_exp(skew) @ R_gt).float()
+    t_pred = (t_gt + torch.randn(n, 3, generator=g, dtype=torch.float64) * scale).float()
+    R_pred[~valid], t_pred[~valid] = float("nan"), float("nan")  # no estimate: no CSV row
+    batch = {"frame": [r.frame for r in recs], "obj_id": torch.tensor([r.obj_id for r in recs]),
+             "R": R_gt.float(), "t": t_gt.float(), "valid": valid}  # fmt: skip
+    metric = PoseMetrics(ds.eval_model_points, class_names=ds.class_names,
+                         object_info=ds.object_info)  # fmt: skip
+    camera = frame_inputs(FrameSource(ds), batch, {"test": (R_pred, t_pred)}, {}, metric)["test"]
+    metric.update(R_pred, t_pred, batch["R"], batch["t"], batch["obj_id"], valid=valid, **camera)
+    reported = metric.compute()["all"]
+    assert 0 < reported["mssd_ar"] < 100
+    poses = torch.cat([R_pred.reshape(n, 9), t_pred], 1)
+    export = BopExport("dttdnet-m2p1_bop-test.csv", batch["frame"], batch["obj_id"].tolist(),
+                       poses, [(None, 1.0, 0.01, True)] * n)  # fmt: skip
+    paths = export.write(tmp_path / "run")
+    scores = scorer.score(paths["bop_results"], root, split="test",
+                          targets_file=root / "test_targets_bop19.json")  # fmt: skip
+    assert scores["targets"] == n and scores["estimates"] == int(valid.sum())
+    assert scores["ar_mssd"] == pytest.approx(reported["mssd_ar"], abs=1e-9)

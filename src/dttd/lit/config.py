@@ -15,6 +15,9 @@ any network class is validated the same way (``model.modality_layer=3`` -> "did 
 ``gff`` is deliberately *not* declared anywhere (docs/REFERENCE.md section 4): it is absent unless the user
 appends it (``+gff=true``, ``++gff=true``, ``+gff=false``) and ``model.gff`` reads it with
 ``${oc.select:gff,false}``.
+
+Over 500 lines, one job: the schemas and the start-up checks of every config value (the value
+ranges are one table, :data:`VALUE_RANGES`, read by :func:`validate_config`).
 """
 
 from __future__ import annotations

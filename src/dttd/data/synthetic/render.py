@@ -375,10 +375,8 @@ def _unit_rays(K: tuple, size: tuple[int, int]) -> np.ndarray:
 
 
 #: What the generator needs beyond the core install (pyproject.toml's ``synthetic`` extra).
-EMBREE_MISSING = (
-    "the synthetic generator ray-casts with embree, which is not installed: "
-    "pip install -e '.[synthetic]' (make install includes it), or train on a real dataset"
-)
+EMBREE_MISSING = ("the synthetic generator ray-casts with embree, which is not installed: pip "
+                  "install -e '.[synthetic]' (make install includes it), or use a real dataset")  # fmt: skip
 
 
 @cache
