@@ -20,8 +20,9 @@ so the installed package of the checkout does not leak in):
     .venv/bin/python tools/compare_revisions.py 8becf18 HEAD --configs --run --inference \
         --set trainer.max_epochs=60 [--removed point_moments ...]
 
-``--removed``: config keys the new revision dropped on purpose (a lever that left the code,
-off in the old one): the keys are listed, and their absence is not counted as a difference.
+``--removed`` / ``--added``: config keys the new revision dropped (a lever that left the code,
+off in the old one) or added (off by default) on purpose: listed, not counted as a difference.
+A figure of ``test/metrics.json`` that only the new revision computes is listed as new.
 """
 
 from __future__ import annotations
@@ -157,6 +158,8 @@ def main() -> int:
     ap.add_argument("--set", nargs="*", default=[], help="Hydra overrides of the run")
     ap.add_argument("--removed", nargs="*", default=[],
                     help="config keys the new revision removed on purpose: listed, not a difference")  # fmt: skip
+    ap.add_argument("--added", nargs="*", default=[],
+                    help="config keys the new revision added (off): listed, not a difference")  # fmt: skip
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="dttd-compare-"))
     trees = {}
@@ -168,18 +171,20 @@ def main() -> int:
     try:
         if args.configs:
             a, b = composed(trees["old"]), composed(trees["new"])
-            removed = set(args.removed)
+            removed, added = set(args.removed), set(args.added)
             differ, dropped = [], set()
             for k in a:
                 old, new = a[k], b.get(k) or {}
                 keys = sorted(x for x in set(old) | set(new) if old.get(x) != new.get(x))
-                dropped |= {x for x in keys if x in removed and x not in new}
-                real = [(x, old.get(x), new.get(x)) for x in keys if x not in removed or x in new]
+                dropped |= {x for x in keys if (x in removed and x not in new)
+                            or (x in added and x not in old)}  # fmt: skip
+                real = [(x, old.get(x), new.get(x)) for x in keys
+                        if not ((x in removed and x not in new) or (x in added and x not in old))]  # fmt: skip
                 if real:
                     differ.append(k)
                     print(f"  {k}: {real}")
             print(f"composed data and model configs: {len(a)} compared, {len(differ)} differ"
-                  + (f" (removed on purpose: {sorted(dropped)})" if dropped else ""))  # fmt: skip
+                  + (f" (removed or added on purpose: {sorted(dropped)})" if dropped else ""))  # fmt: skip
             same &= not differ
         if args.run:
             data = work / "data"
@@ -189,9 +194,12 @@ def main() -> int:
             for key in FIGURES:
                 print(f"{key:<20} {a['all'].get(key)!s:>18} {b['all'].get(key)!s:>18}")
             fa, fb = _flatten(a), _flatten(b)
-            differ = sorted(k for k in set(fa) | set(fb) if fa.get(k) != fb.get(k))
+            # a figure only the new revision computes (a new metric) is listed, not a change
+            new_figures = sorted({k.rsplit(".", 1)[-1] for k in set(fb) - set(fa)})
+            differ = sorted(k for k in set(fa) if fa.get(k) != fb.get(k))
             print(f"test/metrics.json: {len(fa)} values compared, {len(differ)} differ"
-                  + (f" (first: {differ[:5]})" if differ else ""))  # fmt: skip
+                  + (f" (first: {differ[:5]})" if differ else "")
+                  + (f"; new figures: {new_figures}" if new_figures else ""))  # fmt: skip
             same &= not differ
         if args.run and args.inference:
             pa = inference(trees["old"], work / "run-old", data)
