@@ -171,15 +171,15 @@ def main() -> int:
     try:
         if args.configs:
             a, b = composed(trees["old"]), composed(trees["new"])
-            removed, added = set(args.removed), set(args.added)
             differ, dropped = [], set()
             for k in a:
                 old, new = a[k], b.get(k) or {}
                 keys = sorted(x for x in set(old) | set(new) if old.get(x) != new.get(x))
-                dropped |= {x for x in keys if (x in removed and x not in new)
-                            or (x in added and x not in old)}  # fmt: skip
-                real = [(x, old.get(x), new.get(x)) for x in keys
-                        if not ((x in removed and x not in new) or (x in added and x not in old))]  # fmt: skip
+                # a key dropped (or added) on purpose is absent from exactly the side it left
+                on_purpose = {x for x in keys if (x in args.removed and x not in new)
+                              or (x in args.added and x not in old)}  # fmt: skip
+                dropped |= on_purpose
+                real = [(x, old.get(x), new.get(x)) for x in keys if x not in on_purpose]
                 if real:
                     differ.append(k)
                     print(f"  {k}: {real}")

@@ -21,6 +21,7 @@ from hydra.utils import instantiate
 from dttd.data import DatasetError, validate_sample
 from dttd.data.bop import BOPDataset, parse_frame
 from dttd.data.datamodule import DTTDDataModule
+from dttd.geometry import quaternion_to_matrix
 
 from ..compose import compose_config
 
@@ -275,10 +276,8 @@ def test_reported_ar_mssd_equals_the_toolkit_definitions_on_the_independent_tree
     t_gt = torch.tensor(np.array([r.t for r in recs]), dtype=torch.float64)
     scale = torch.linspace(0.0, 0.03, n, dtype=torch.float64)[:, None]
     w = torch.randn(n, 3, generator=g, dtype=torch.float64) * scale * 5.0  # axis * angle (rad)
-    zero = torch.zeros(n, dtype=torch.float64)
-    skew = torch.stack([zero, -w[:, 2], w[:, 1], w[:, 2], zero, -w[:, 0], -w[:, 1], w[:, 0],
-                        zero], 1).reshape(n, 3, 3)  # fmt: skip
-    R_pred = (torch.linalg.matrix_exp(skew) @ R_gt).float()
+    turn = quaternion_to_matrix(torch.cat([torch.ones(n, 1, dtype=torch.float64), w / 2], 1))
+    R_pred = (turn @ R_gt).float()  # about |w| off, in a random direction
     t_pred = (t_gt + torch.randn(n, 3, generator=g, dtype=torch.float64) * scale).float()
     R_pred[~valid], t_pred[~valid] = float("nan"), float("nan")  # no estimate: no CSV row
     batch = {"frame": [r.frame for r in recs], "obj_id": torch.tensor([r.obj_id for r in recs]),
