@@ -23,6 +23,8 @@ so the installed package of the checkout does not leak in):
 ``--removed`` / ``--added``: config keys the new revision dropped (a lever that left the code,
 off in the old one) or added (off by default) on purpose: listed, not counted as a difference.
 A figure of ``test/metrics.json`` that only the new revision computes is listed as new.
+``--renamed OLD=NEW``: a figure the new revision calls ``NEW`` and the old one ``OLD`` (a
+rename): the old run's values are compared under the new name.
 """
 
 from __future__ import annotations
@@ -147,6 +149,12 @@ def _flatten(value: object, prefix: str = "") -> dict[str, object]:
     return {prefix: value}
 
 
+def _renamed(flat: dict[str, object], renamed: dict[str, str]) -> dict[str, object]:
+    """``flat`` (``_flatten``'s keys) with every key segment named in ``renamed`` replaced."""
+    return {".".join(renamed.get(part, part) for part in key.split(".")): v
+            for key, v in flat.items()}  # fmt: skip
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("old")
@@ -160,7 +168,13 @@ def main() -> int:
                     help="config keys the new revision removed on purpose: listed, not a difference")  # fmt: skip
     ap.add_argument("--added", nargs="*", default=[],
                     help="config keys the new revision added (off): listed, not a difference")  # fmt: skip
+    ap.add_argument("--renamed", nargs="*", default=[], metavar="OLD=NEW",
+                    help="figures the new revision renamed: compared under the new name")  # fmt: skip
     args = ap.parse_args()
+    try:
+        renamed = dict(pair.split("=", 1) for pair in args.renamed)
+    except ValueError:
+        ap.error(f"--renamed takes OLD=NEW pairs, got {args.renamed}")
     work = Path(tempfile.mkdtemp(prefix="dttd-compare-"))
     trees = {}
     for name, rev in (("old", args.old), ("new", args.new)):
@@ -193,7 +207,7 @@ def main() -> int:
             print(f"{'figure (pooled)':<20} {args.old:>18} {args.new:>18}")
             for key in FIGURES:
                 print(f"{key:<20} {a['all'].get(key)!s:>18} {b['all'].get(key)!s:>18}")
-            fa, fb = _flatten(a), _flatten(b)
+            fa, fb = _renamed(_flatten(a), renamed), _flatten(b)
             # a figure only the new revision computes (a new metric) is listed, not a change
             new_figures = sorted({k.rsplit(".", 1)[-1] for k in set(fb) - set(fa)})
             differ = sorted(k for k in set(fa) if fa.get(k) != fb.get(k))

@@ -124,7 +124,7 @@ def test_seeded_runs_reproduce_and_resume_matches_uninterrupted(
     full = train(tiny_cfg(*overrides, output_dir=tmp_path / "full"))
     again = train(tiny_cfg(*overrides, output_dir=tmp_path / "again"))
     assert _same_weights(_weights(full["last_ckpt"]), _weights(again["last_ckpt"]))
-    assert full["metrics"]["test/add_s_auc"] == again["metrics"]["test/add_s_auc"]
+    assert full["metrics"]["test/add_or_adds_auc"] == again["metrics"]["test/add_or_adds_auc"]
     other_seed = train(tiny_cfg(*overrides, "seed=7", output_dir=tmp_path / "other"))
     assert _different_weights(_weights(full["last_ckpt"]), _weights(other_seed["last_ckpt"]))
 

@@ -13,7 +13,7 @@ from dttd.geometry import random_rotation
 from dttd.metrics.functional import (
     accuracy_curve,
     add,
-    add_s,
+    add_or_adds,
     adds,
     auc,
     median,
@@ -174,7 +174,7 @@ def test_symmetric_cylinder_spun_about_its_axis(backend):
     assert float(d_adds.abs().max()) < 1e-12
     assert bool((d_add > 0.01).all())  # chord of >= 30 degrees on a 3 cm radius
     symmetric = torch.tensor([True, False, True, False])
-    mixed = add_s(R_pred, t_gt, R_gt, t_gt, points, symmetric, backend=backend)
+    mixed = add_or_adds(R_pred, t_gt, R_gt, t_gt, points, symmetric, backend=backend)
     assert torch.equal(mixed[symmetric], d_adds[symmetric])
     assert torch.equal(mixed[~symmetric], d_add[~symmetric])
 
@@ -219,7 +219,7 @@ def test_input_validation():
     with pytest.raises(ValueError, match="backend"):
         adds(R_pred, t_pred, R_gt, t_gt, points, backend="faiss")
     with pytest.raises(ValueError, match="symmetric"):
-        add_s(R_pred, t_pred, R_gt, t_gt, points, torch.tensor([True]))
+        add_or_adds(R_pred, t_pred, R_gt, t_gt, points, torch.tensor([True]))
 
 
 def test_empty_batch():

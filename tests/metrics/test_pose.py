@@ -22,13 +22,13 @@ from dttd.metrics.functional import (
 BLOCK_KEYS = {
     "add_auc",
     "adds_auc",
-    "add_s_auc",
+    "add_or_adds_auc",
     "add_lt_1cm",
     "add_lt_2cm",
     "adds_lt_1cm",
     "adds_lt_2cm",
-    "add_s_lt_1cm",
-    "add_s_lt_2cm",
+    "add_or_adds_lt_1cm",
+    "add_or_adds_lt_2cm",
     "rot_err_median",
     "trans_err_median",
     "count",
@@ -65,13 +65,13 @@ def new_metric(model_points, **kwargs):
 
 def expected_distances(model_points, batch):
     n = batch["obj_id"].numel()
-    out = {name: torch.empty(n, dtype=torch.float64) for name in ("add", "adds", "add_s")}
+    out = {name: torch.empty(n, dtype=torch.float64) for name in ("add", "adds", "add_or_adds")}
     for i in range(n):
         k = int(batch["obj_id"][i])
         args = [batch[key][i : i + 1] for key in ("R_pred", "t_pred", "R_gt", "t_gt")]
         out["add"][i] = add(*args, model_points[k])[0]
         out["adds"][i] = adds(*args, model_points[k])[0]
-        out["add_s"][i] = out["adds" if k == 3 else "add"][i]
+        out["add_or_adds"][i] = out["adds" if k == 3 else "add"][i]
     return out
 
 
@@ -86,7 +86,7 @@ def test_pooled_per_object_and_mean_of_objects():
     assert set(result) == {"all", "mean_of_objects", "per_object", "per_family"}
     assert list(result["per_object"]) == ["box", "bowl", "can"]
     assert BLOCK_KEYS | {"depth_add"} <= set(result["all"])
-    for name in ("add", "adds", "add_s"):
+    for name in ("add", "adds", "add_or_adds"):
         assert result["all"][f"{name}_auc"] == pytest.approx(auc(d[name]), abs=1e-12)
         assert result["all"][f"{name}_lt_2cm"] == pytest.approx(rate(d[name], 0.02), abs=1e-12)
         per_object = []
@@ -103,8 +103,9 @@ def test_pooled_per_object_and_mean_of_objects():
     assert result["all"]["count"] == obj.numel() == result["mean_of_objects"]["count"]
     assert result["mean_of_objects"]["num_objects"] == 3
     # ADD(S) = ADD-S only for the symmetric class
-    assert result["per_object"]["bowl"]["add_s_auc"] == result["per_object"]["bowl"]["adds_auc"]
-    assert result["per_object"]["box"]["add_s_auc"] == result["per_object"]["box"]["add_auc"]
+    bowl, box = result["per_object"]["bowl"], result["per_object"]["box"]
+    assert bowl["add_or_adds_auc"] == bowl["adds_auc"]
+    assert box["add_or_adds_auc"] == box["add_auc"]
     # depth-ADD: mean of the finite values; NaN for the class without reference depth
     assert result["all"]["depth_add"] == pytest.approx(float(depth_add[obj != 5].mean()))
     assert math.isnan(result["per_object"]["can"]["depth_add"])
@@ -134,7 +135,7 @@ def test_invalid_and_non_finite_predictions_are_failures():
     metric = new_metric(model_points)
     metric.update(**batch, valid=valid)
     inst = metric.per_instance()
-    for name in ("add", "adds", "add_s"):
+    for name in ("add", "adds", "add_or_adds"):
         assert torch.isinf(inst[name][[1, 2, 3]]).all()
         assert (inst[name][4:] < 1e-12).all()
     result = metric.compute()
@@ -228,7 +229,7 @@ def test_per_instance_matches_functional():
     inst = metric.per_instance()
     expected = expected_distances(model_points, batch)
     assert torch.equal(inst["obj_id"], batch["obj_id"])
-    for name in ("add", "adds", "add_s"):
+    for name in ("add", "adds", "add_or_adds"):
         torch.testing.assert_close(inst[name], expected[name], rtol=0, atol=1e-15)
     torch.testing.assert_close(inst["depth_add"], depth_add, equal_nan=True)
     torch.testing.assert_close(

@@ -46,7 +46,7 @@ if behaviour == "kill":
 if behaviour == "hang":
     (run / "started").write_text("")
     time.sleep(600)
-block = {"add_auc": 50.0, "adds_auc": 60.0, "add_s_auc": 55.0, "add_lt_1cm": 10.0,
+block = {"add_auc": 50.0, "adds_auc": 60.0, "add_or_adds_auc": 55.0, "add_lt_1cm": 10.0,
          "add_lt_2cm": 20.0, "adds_lt_1cm": 15.0, "adds_lt_2cm": 25.0, "count": 3,
          "depth_add": 0.1}
 (run / "test").mkdir(exist_ok=True)

@@ -31,7 +31,7 @@ EPOCHS = 3  # 3 training batches per epoch of the tiny preset's own frames: step
 COMMON = (f"trainer.max_epochs={EPOCHS}", "test_ckpt=last", "optim.decay_margin=10.0",
           "data.extra_sets.low_noise.train=false")  # fmt: skip
 CHAOS = "+callbacks.chaos._target_=train_chaos.KillAt"
-FIGURES = ("add_auc", "adds_auc", "add_s_auc", "add_lt_2cm", "adds_lt_2cm", "count")
+FIGURES = ("add_auc", "adds_auc", "add_or_adds_auc", "add_lt_2cm", "adds_lt_2cm", "count")
 
 
 @pytest.fixture

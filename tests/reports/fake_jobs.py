@@ -13,7 +13,7 @@ from dttd.reports.sweep import Job, job_dir
 BLOCK_KEYS = (
     "add_auc",
     "adds_auc",
-    "add_s_auc",
+    "add_or_adds_auc",
     "add_lt_1cm",
     "add_lt_2cm",
     "adds_lt_1cm",
@@ -24,9 +24,9 @@ BLOCK_KEYS = (
 def block(
     add_auc: float, adds_auc: float, add_lt_1cm: float, adds_lt_1cm: float, depth_add=0.2, count=4
 ):
-    return {"add_auc": add_auc, "adds_auc": adds_auc, "add_s_auc": add_auc, "add_lt_1cm": add_lt_1cm,
-            "add_lt_2cm": add_lt_1cm, "adds_lt_1cm": adds_lt_1cm, "adds_lt_2cm": adds_lt_1cm,
-            "count": count, "depth_add": depth_add}  # fmt: skip
+    return {"add_auc": add_auc, "adds_auc": adds_auc, "add_or_adds_auc": add_auc,
+            "add_lt_1cm": add_lt_1cm, "add_lt_2cm": add_lt_1cm, "adds_lt_1cm": adds_lt_1cm,
+            "adds_lt_2cm": adds_lt_1cm, "count": count, "depth_add": depth_add}  # fmt: skip
 
 
 def write_done_job(root: Path, job: Job, figures: dict, per_object: dict | None = None,
@@ -49,7 +49,7 @@ def write_done_job(root: Path, job: Job, figures: dict, per_object: dict | None 
     if instances is not None:
         with open(d / "test" / "per_instance.csv", "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["frame", "obj_id", "name", "add", "adds", "add_s", "depth_add"])
+            w.writerow(["frame", "obj_id", "name", "add", "adds", "add_or_adds", "depth_add"])
             for i, (add, adds, depth) in enumerate(instances):
                 w.writerow(
                     [

@@ -30,7 +30,7 @@ def _run(rng, n=200, scale=0.03, shift=0.0, frames=None):
         "obj_id": np.zeros(n, dtype=np.int64),
         "add": add,
         "adds": adds,
-        "add_s": add,
+        "add_or_adds": add,
         "rot_err_sym_deg": rng.uniform(0, 180, n),
         "trans_err": add * 0.3,
     }

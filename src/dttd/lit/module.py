@@ -10,9 +10,10 @@ holds the network only), so one checkpoint can be evaluated on any split or data
 
 Logged names: ``train/loss``, ``train/loss_add``, ``train/loss_chamfer``, ``train/add_dist``
 (``PoseLoss``'s ``dis``: ADD(S) of the most confident point's pose, metres), ``train/w``,
-``train/lr``; ``{val,test}/add_auc``, ``adds_auc``, ``add_s_auc``, ``add_lt_1cm``, ``add_lt_2cm``,
-``adds_lt_1cm``, ``adds_lt_2cm``, and ``val/add_mean`` (mean ADD(S) of the predicted poses over the
-validation instances, metres, from PoseMetrics: the DenseFusion decay criterion), ``val/loss``;
+``train/lr``; ``{val,test}/add_auc``, ``adds_auc``, ``add_or_adds_auc``, ``add_lt_1cm``,
+``add_lt_2cm``, ``adds_lt_1cm``, ``adds_lt_2cm``, and ``val/add_mean`` (mean ADD(S) of the
+predicted poses over the validation instances, metres, from PoseMetrics: the DenseFusion decay
+criterion), ``val/loss``;
 ``test_baseline/*`` for the centroid + identity baseline; ``train/nonfinite_skipped`` (batches
 skipped so far for a non-finite loss, with ``nonfinite_loss.action=skip``).
 
@@ -421,8 +422,8 @@ class DTTDLitModule(pl.LightningModule):
             if not self._any_rank(metric.update_called):
                 continue
             results = metric.compute()
-            add_s = metric.per_instance()["add_s"].float()
-            finite = add_s[torch.isfinite(add_s)]
+            add_or_adds = metric.per_instance()["add_or_adds"].float()
+            finite = add_or_adds[torch.isfinite(add_or_adds)]
             mean_add = float(finite.mean()) if finite.numel() else math.inf
             metric.reset()
             self._log_pooled(stage, results["all"], prog=("add_auc",) if set_name is None else ())

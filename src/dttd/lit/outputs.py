@@ -40,7 +40,7 @@ COLUMNS: tuple[tuple[str, str], ...] = tuple((k, metric(k).label) for k in table
 PER_INSTANCE_COLUMNS: tuple[tuple[str, str, int], ...] = (
     ("add", "add", 6),
     ("adds", "adds", 6),
-    ("add_s", "add_s", 6),
+    ("add_or_adds", "add_or_adds", 6),
     ("depth_add", "depth_add", 6),
     ("rot_err", "rot_err_deg", 4),
     ("rot_err_sym", "rot_err_sym_deg", 4),

@@ -7,7 +7,7 @@ BOP's scores (docs/BOP_SCORES.md): MSSD and MSPD in ``functional``, VSD in ``dtt
 with the point-splat depth renderer of ``dttd.metrics.render``.
 """
 
-from dttd.metrics.functional import accuracy_curve, add, add_s, adds, auc, rate
+from dttd.metrics.functional import accuracy_curve, add, add_or_adds, adds, auc, rate
 from dttd.metrics.plot import plot_accuracy_curves
 from dttd.metrics.pose import PoseMetrics, flatten_metrics
 from dttd.metrics.spec import METRICS, MetricSpec, metric
@@ -18,7 +18,7 @@ __all__ = [
     "PoseMetrics",
     "accuracy_curve",
     "add",
-    "add_s",
+    "add_or_adds",
     "adds",
     "auc",
     "flatten_metrics",

@@ -37,7 +37,7 @@ __all__ = [
     "DEFAULT_CHUNK_SIZE",
     "accuracy_curve",
     "add",
-    "add_s",
+    "add_or_adds",
     "adds",
     "auc",
     "median",
@@ -236,7 +236,7 @@ def adds(
     return out
 
 
-def add_s(
+def add_or_adds(
     R_pred: torch.Tensor,
     t_pred: torch.Tensor,
     R_gt: torch.Tensor,

@@ -17,7 +17,7 @@ from dttd.metrics.functional import accuracy_curve, auc
 
 __all__ = ["plot_accuracy_curves", "plot_learning_curve"]
 
-_LABELS = {"add": "ADD", "adds": "ADD-S", "add_s": "ADD(S)"}
+_LABELS = {"add": "ADD", "adds": "ADD-S", "add_or_adds": "ADD(S)"}
 
 
 def plot_accuracy_curves(

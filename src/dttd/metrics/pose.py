@@ -37,8 +37,10 @@ from dttd.symmetry import ObjectInfo, object_diameter, symmetry_transforms
 
 __all__ = ["DISTANCES", "POSE_ERRORS", "PoseMetrics", "flatten_metrics"]
 
-# The three per-instance distances, in the order of the result keys.
-DISTANCES = ("add", "adds", "add_s")
+# The three per-instance distances, in the order of the result keys: ADD, ADD-S (``adds``,
+# nearest neighbour for every object) and ADD(S) (``add_or_adds``: ADD-S for the symmetric
+# classes, ADD for the others; ``add_s`` in outputs written before the rename).
+DISTANCES = ("add", "adds", "add_or_adds")
 # Per-instance pose errors: rotation (degrees, geodesic: plain, minimal over the appearance
 # symmetries, minimal over the shape symmetries) and translation (metres). Their medians separate
 # the error sources that ADD mixes; the shape-aware one is what geometry alone can give.
@@ -270,7 +272,7 @@ class PoseMetrics(Metric):
             d_adds = adds(*args, backend=self.adds_backend, chunk_size=self.chunk_size)
             distances["add"][idx] = d_add
             distances["adds"][idx] = d_adds
-            distances["add_s"][idx] = d_adds if k in self.symmetric_classes else d_add
+            distances["add_or_adds"][idx] = d_adds if k in self.symmetric_classes else d_add
             appearance, shape = self.symmetries(k, "appearance"), self.symmetries(k, "shape")
             if self.with_mssd:
                 distances["mssd"][idx] = mssd(*args, appearance, chunk_size=self.chunk_size)
@@ -335,8 +337,8 @@ class PoseMetrics(Metric):
 
         Returns:
             ``{"all": block, "mean_of_objects": block, "per_object": {name: block},
-            "per_family": {family: block}}``. A block has ``add_auc, adds_auc, add_s_auc``
-            (0-100), ``{add,adds,add_s}_lt_{1cm,2cm}`` (percent), ``rot_err_median``,
+            "per_family": {family: block}}``. A block has ``add_auc, adds_auc, add_or_adds_auc``
+            (0-100), ``{add,adds,add_or_adds}_lt_{1cm,2cm}`` (percent), ``rot_err_median``,
             ``rot_err_sym_median`` (appearance-symmetry-aware), ``rot_err_shape_median``
             (shape-symmetry-aware; all degrees), ``trans_err_median`` (metres), ``mssd_ar`` (BOP's
             AR_MSSD, 0-100), with cameras ``mspd_ar`` (AR_MSPD), with VSD errors ``vsd_ar``
@@ -390,8 +392,8 @@ class PoseMetrics(Metric):
         """Per-instance values of every rank (synced under DDP), for scatter plots and CSVs.
 
         Returns:
-            ``obj_id`` (n,) int64, ``add, adds, add_s, trans_err, mssd, diameter, depth_add`` (n,)
-            float64 metres, ``rot_err, rot_err_sym, rot_err_shape`` (n,) degrees, ``mspd`` and
+            ``obj_id`` (n,) int64, ``add, adds, add_or_adds, trans_err, mssd, diameter,
+            depth_add`` (n,) float64 metres, ``rot_err, rot_err_sym, rot_err_shape`` (n,) degrees, ``mspd`` and
             ``image_width`` (n,) pixels, ``vsd`` (n, T) errors at ``vsd_taus`` and
             ``vsd_recall`` (n,): each instance's share of BOP's (tau, theta) pairs it passes
             (0..1; its mean over instances is AR_VSD / 100). Inf for failures; NaN where not

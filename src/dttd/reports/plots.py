@@ -60,7 +60,7 @@ def save_figure(fig, out_base: str | os.PathLike) -> list[Path]:
 def pooled_instances(paths: Sequence[str | os.PathLike]) -> dict[str, np.ndarray]:
     """The per-instance results of several runs, concatenated (empty arrays for none)."""
     parts = [read_per_instance(p) for p in paths if Path(p).is_file()]
-    keys = ("add", "adds", "add_s", "depth_add", "obj_id", "name")
+    keys = ("add", "adds", "add_or_adds", "depth_add", "obj_id", "name")
     if not parts:
         return {k: np.zeros(0) for k in keys}
     return {k: np.concatenate([p[k] for p in parts]) for k in keys}

@@ -19,6 +19,7 @@ from typing import Any
 import yaml
 
 from dttd.metrics.spec import SWEEP_EXTRA_KEYS, metric
+from dttd.reports.legacy_names import upgrade_keys
 from dttd.reports.published import (
     published_row,
 )
@@ -88,8 +89,9 @@ def read_job(job: Job, root: str | os.PathLike) -> JobResult:
     if not isinstance(metrics, dict) or "all" not in metrics:
         result.status = JobStatus("failed", f"unreadable {directory / 'test' / 'metrics.json'}")
         return result
-    result.metrics = metrics
-    result.per_object = _read_json(directory / "test" / "per_object.json")
+    # figures written before a rename, under their current names (dttd.reports.legacy_names)
+    result.metrics = upgrade_keys(metrics)
+    result.per_object = upgrade_keys(_read_json(directory / "test" / "per_object.json"))
     try:
         result.config = yaml.safe_load((directory / "config_resolved.yaml").read_text())
     except (OSError, yaml.YAMLError):

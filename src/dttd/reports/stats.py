@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dttd.reports.legacy_names import upgrade_columns
+
 __all__ = [
     "FIGURES",
     "FIGURE_COLUMNS",
@@ -45,18 +47,22 @@ __all__ = [
 
 def read_per_instance(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """``test/per_instance.csv`` -> every column as an ``(n,)`` array: ``frame`` and ``name``
-    (str), ``obj_id`` (int64), the rest float64 (``add``, ``adds``, ``add_s``, ``depth_add``,
-    ``trans_err`` in metres, ``rot_err*_deg`` in degrees; non-finite values are failures)."""
+    (str), ``obj_id`` (int64), the rest float64 (``add``, ``adds``, ``add_or_adds``, ``depth_add``,
+    ``trans_err`` in metres, ``rot_err*_deg`` in degrees; non-finite values are failures).
+    A file written before a column's rename loads under the column's current name
+    (:mod:`dttd.reports.legacy_names`)."""
     with open(path, newline="", encoding="utf-8") as f:
         reader = csv.DictReader(f)
         rows = list(reader)
-        columns = list(reader.fieldnames or ())
-    missing = {"frame", "obj_id", "name", "add", "adds", "add_s", "depth_add"} - set(columns)
+        fieldnames = list(reader.fieldnames or ())
+    header = upgrade_columns({name: name for name in fieldnames})  # current name -> file's
+    columns = list(header)
+    missing = {"frame", "obj_id", "name", "add", "adds", "add_or_adds", "depth_add"} - set(columns)
     if missing:
         raise ValueError(f"{path}: per-instance file without the columns {sorted(missing)}")
     out: dict[str, np.ndarray] = {}
     for column in columns:
-        values = [r[column] for r in rows]
+        values = [r[header[column]] for r in rows]
         if column in ("frame", "name"):
             out[column] = np.array(values, dtype=object)
         elif column == "obj_id":
@@ -126,9 +132,9 @@ def _auc(column: str) -> Callable[[Mapping[str, np.ndarray]], np.ndarray]:
 #: computed from; :data:`FIGURES` holds the functions of per-instance columns ``(B, n)`` ->
 #: ``(B,)``, each equal to what the metric code computes over the same instances (tested).
 FIGURE_COLUMNS: dict[str, str] = {
-    "add_auc": "add", "adds_auc": "adds", "add_s_auc": "add_s",
+    "add_auc": "add", "adds_auc": "adds", "add_or_adds_auc": "add_or_adds",
     "add_lt_1cm": "add", "add_lt_2cm": "add", "adds_lt_1cm": "adds", "adds_lt_2cm": "adds",
-    "add_s_lt_1cm": "add_s", "add_s_lt_2cm": "add_s",
+    "add_or_adds_lt_1cm": "add_or_adds", "add_or_adds_lt_2cm": "add_or_adds",
     "rot_err_median": "rot_err_deg", "rot_err_sym_median": "rot_err_sym_deg",
     "rot_err_shape_median": "rot_err_shape_deg", "trans_err_median": "trans_err",
 }  # fmt: skip
