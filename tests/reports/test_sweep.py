@@ -159,6 +159,26 @@ def test_the_estimate_times_a_job_by_the_finished_jobs_of_its_row(tmp_path):
     assert plan.from_nothing_seconds == pytest.approx((110 + 165) / 2)
 
 
+def test_a_job_with_a_time_budget_is_estimated_at_its_budget(tmp_path):
+    """A main job (cosine over its 13 minutes) trains until the time is up, whatever the
+    sweep preset's usual job takes; a job that ends by its steps keeps that usual time."""
+    from dttd.reports.plan import BUDGETED_JOB_EXTRA_SECONDS
+
+    budgeted = Job("a", "main", (), "0", ("x=1",), "k1", budget_s=780.0)
+    plain = Job("a", "sweep", (), "0", ("x=2",), "k2")
+    plan = plan_run([budgeted, plain], {}, tmp_path, "cpu", tmp_path, workers=1)
+    assert plan.estimate_seconds == pytest.approx(
+        780.0 + BUDGETED_JOB_EXTRA_SECONDS + plan.seconds_per_job
+    )
+    [keyed] = assign_keys([Job("rotation_recipe", "recipe", (), None, ("experiment=cpu",))],
+                          KeyCache(None))[0]  # fmt: skip
+    assert keyed.budget_s == 13 * 60.0  # conf/experiment/cpu.yaml: 13 minutes, cosine over them
+    [steps] = assign_keys([Job("s", "r", (), None, ("experiment=ablation_cpu",))], KeyCache(None))[
+        0
+    ]
+    assert steps.budget_s is None  # a fixed step schedule: max_time is only a safety net
+
+
 def test_a_job_another_live_runner_holds_is_not_planned(tmp_path):
 
     job = Job("a", "r", (), "0", ("x=1",), "k1")

@@ -134,8 +134,13 @@ def _print_plan(plan, scale: str, command: str) -> None:
               + ", ".join(plan.datasets_to_generate))  # fmt: skip
     finish = time.strftime("%H:%M", time.localtime(time.time() + plan.estimate_seconds))
     at_once = f", {plan.workers} at a time" if plan.workers > 1 else ""
+    budgeted = [j for j in plan.todo if j.budget_s is not None and j.key not in plan.todo_seconds]
+    per_job = f"median job {format_duration(plan.seconds_per_job)}"
+    if budgeted:  # main jobs: they train until their time budget is spent
+        per_job = (f"{len(budgeted)} jobs with a time budget at it plus the test stage, the "
+                   f"others at the {per_job}")  # fmt: skip
     print(f"Estimate: {format_duration(plan.estimate_seconds)} at the {scale} scale "
-          f"(median job {format_duration(plan.seconds_per_job)}{at_once}, "
+          f"({per_job}{at_once}, "
           f"{format_duration(plan.seconds_per_dataset)} per new dataset; done ~{finish}).")  # fmt: skip
     if plan.done_seconds and command in ("run", "estimate"):
         print(f"From nothing: about {format_duration(plan.from_nothing_seconds)} of jobs "

@@ -50,6 +50,9 @@ class Job:
     overrides: tuple[str, ...]
     key: str = ""
     error: str = ""
+    #: seconds of training the job is built to spend (a cosine over its ``trainer.max_time``:
+    #: it trains until the time is up), None for a job that ends by its steps
+    budget_s: float | None = None
 
 
 def _split_sweeps(overrides: Sequence[str]) -> list[list[str]]:
@@ -206,6 +209,21 @@ def config_fingerprint() -> str:
     return h.hexdigest()[:16]
 
 
+def time_budget_seconds(cfg: Any) -> float | None:
+    """The seconds of training a composed config is built to spend: its ``trainer.max_time``
+    (``"DD:HH:MM:SS"``) when its cosine runs over that budget (``optim.cosine_over=budget``, the
+    main job's kind: it trains until the time is up); None otherwise (a job that ends by its
+    steps, where ``max_time`` is only a safety net)."""
+    max_time = cfg.trainer.get("max_time")
+    if cfg.optim.get("cosine_over") != "budget" or not isinstance(max_time, str):
+        return None
+    try:
+        days, hours, minutes, seconds = (float(part) for part in max_time.split(":"))
+    except ValueError:
+        return None
+    return ((days * 24 + hours) * 60 + minutes) * 60 + seconds
+
+
 def synthetic_dataset_name(cfg: Any) -> str | None:
     """``synthetic-<hash>`` of a composed config's generated dataset (None for real data)."""
     from omegaconf import OmegaConf
@@ -261,8 +279,9 @@ class KeyCache:
 
     def lookup_many(
         self, overrides_list: Sequence[Sequence[str]]
-    ) -> list[tuple[str, str | None, str]]:
-        """``(job key, synthetic dataset name or None, error or "")`` of each override list."""
+    ) -> list[tuple[str, str | None, str, float | None]]:
+        """``(job key, synthetic dataset name or None, error or "", training budget in seconds
+        or None)`` of each override list (:func:`time_budget_seconds`)."""
         names = [json.dumps(list(o)) for o in overrides_list]
         new = list(dict.fromkeys(n for n in names if n not in self.entries))
         invalid: dict[str, list] = {}
@@ -281,11 +300,17 @@ class KeyCache:
                     configs.append(compose_job_config(json.loads(name)))
         for name, cfg in zip(new, configs):
             if cfg is not None:
-                self.entries[name] = [_hash(identity_of(cfg)), synthetic_dataset_name(cfg)]
-        out = []
+                self.entries[name] = [
+                    _hash(identity_of(cfg)), synthetic_dataset_name(cfg), time_budget_seconds(cfg)
+                ]  # fmt: skip
+        out: list[tuple[str, str | None, str, float | None]] = []
         for name in names:
-            key, dataset, *_ = invalid.get(name) or self.entries[name]
-            out.append((key, dataset, invalid[name][2] if name in invalid else ""))
+            if name in invalid:
+                key, dataset, error = invalid[name]
+                out.append((key, dataset, error, None))
+            else:
+                key, dataset, *budget = self.entries[name]
+                out.append((key, dataset, "", budget[0] if budget else None))
         return out
 
     def save(self) -> None:
@@ -299,8 +324,11 @@ class KeyCache:
 def assign_keys(jobs: Sequence[Job], cache: KeyCache) -> tuple[list[Job], dict[str, str | None]]:
     """``jobs`` with their keys filled in, and ``key -> synthetic dataset name``."""
     keyed, datasets = [], {}
-    for job, (key, dataset, error) in zip(jobs, cache.lookup_many([j.overrides for j in jobs])):
-        keyed.append(Job(job.sweep, job.row, job.params, job.seed, job.overrides, key, error))
+    looked_up = cache.lookup_many([j.overrides for j in jobs])
+    for job, (key, dataset, error, budget) in zip(jobs, looked_up):
+        keyed.append(
+            Job(job.sweep, job.row, job.params, job.seed, job.overrides, key, error, budget)
+        )
         datasets[key] = dataset
     cache.save()
     return keyed, datasets

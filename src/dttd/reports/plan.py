@@ -26,6 +26,10 @@ MEASURED_JOB_SECONDS: dict[str, float] = {
     "tiny": 20.0,
     "paper": 6 * 3600.0,
 }
+#: Seconds a job with a time budget (``Job.budget_s``, the main job's kind) spends beside its
+#: training: loading and caching its crops and the test stage (the main job's two test splits
+#: with the BOP scores took 53 s of evaluation, the crops about 40 s).
+BUDGETED_JOB_EXTRA_SECONDS = 100.0
 #: Local jobs at once (``--workers``) by default, at most one per usable core. On the 2-core
 #: development machine two single-threaded jobs get more done than one job with two threads
 #: (docs/results/cpu/README.md, "Wall times"; the probe, ``tools/probe_sweep_threads.py``, is
@@ -63,7 +67,13 @@ class Plan:
     done_seconds: list[float] = field(default_factory=list)
 
     def _job_seconds(self, job: Job) -> float:
-        return self.todo_seconds.get(job.key, self.seconds_per_job)
+        """The recorded median of the job's row, else its time budget plus the test stage (a
+        budgeted job trains until its time is up), else ``seconds_per_job``."""
+        if job.key in self.todo_seconds:
+            return self.todo_seconds[job.key]
+        if job.budget_s is not None:
+            return job.budget_s + BUDGETED_JOB_EXTRA_SECONDS
+        return self.seconds_per_job
 
     @property
     def estimate_seconds(self) -> float:
@@ -81,7 +91,7 @@ class Plan:
         """Wall time of the whole plan from an empty root: the recorded times of its finished
         jobs plus the estimate of the others, ``workers`` at a time (datasets not counted)."""
         jobs = sum(self.done_seconds) + sum(self._job_seconds(job) for job in self.todo)
-        jobs += len(self.running) * self.seconds_per_job
+        jobs += sum(self._job_seconds(job) for job in self.running)
         return jobs / max(1, self.workers)
 
 
