@@ -4,7 +4,8 @@ It evaluates a per-class colour field at ``B x K x P`` places (P voting points, 
 copies at the CPU preset), so its cost grows with P. Rows: forward + backward seconds of the
 classifier alone at the CPU preset's batch (32 instances, 18 classes) for P = 32, 64, 128 (at
 its field width 32; ``model.copy_points``; evaluated at every one of the 72 copies, or at the copies that
-exist, as the network calls it) and 48 at width 64, against the reference measured in the same
+exist, as the network calls it), 48 at width 64, and 64 with the CPU preset's field, a 24^3 colour
+grid per class (``model.copy_grid_size``), against the reference measured in the same
 run: forward + backward of the whole CPU-preset network (m2p1, symmetry head with the shipped
 classifier) on the same
 batch. ``ratio`` = classifier / network step: the share the classifier adds. Medians over
@@ -65,9 +66,10 @@ def run(quick: bool = False) -> list[Row]:
     # revolution (cans, bottles, fruit, markers); the classifier evaluates only those.
     boxes = torch.arange(B) < round(B * 8 / 18)
     valid = torch.where(boxes[:, None], torch.arange(K) < 4, torch.ones(K, dtype=torch.bool))
-    for width, voting, masked in ((32, 32, False), (32, 32, True), (32, 64, True),
-                                  (32, 128, False), (32, 128, True), (64, 48, True)):  # fmt: skip
-        field = AppearanceCopyClassifier(CLASSES, width=width, points=voting)
+    for width, voting, masked, grid in ((32, 32, False, 0), (32, 32, True, 0), (32, 64, True, 0),
+                                        (32, 128, False, 0), (32, 128, True, 0), (64, 48, True, 0),
+                                        (0, 64, True, 24)):  # fmt: skip
+        field = AppearanceCopyClassifier(CLASSES, width=width or 32, points=voting, grid_size=grid)
 
         def field_step(field=field, masked=masked):
             logits, fit = field(pixels, points, R, t, copies, obj, valid if masked else None)
@@ -75,7 +77,8 @@ def run(quick: bool = False) -> list[Row]:
 
         med, iqr, _ = time_repeated(field_step, repeats)
         which = "existing copies" if masked else "all 72 copies"
-        rows.append(Row("copy_classifier", f"appearance classifier, width {width}, {voting} "
+        kind = f"a {grid}^3 colour grid" if grid else f"width {width}"
+        rows.append(Row("copy_classifier", f"appearance classifier, {kind}, {voting} "
                         f"voting points, {which}", med, iqr, repeats=repeats, ratio=med / ref,
                         note="ratio = share of a network step"))  # fmt: skip
     return rows

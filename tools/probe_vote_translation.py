@@ -13,6 +13,9 @@ every setting) and scores each with the project's metric object:
   ICP of the observed points onto the object's model points (trimmed: the nearest 80 % of the
   points move it; the model's shape symmetries make the distances the same under every copy);
 * ``gt``: the ground-truth translation (an oracle: how good the vote is once ``t`` is right);
+* ``gt_pose``: the ground truth's pose itself, as the copy of it nearest the raw rotation (an
+  oracle: how good the colour field is once the whole pose is right, i.e. what the field alone
+  limits);
 * ``search_1cm``, ``search_2cm``: the network's translation, and each copy scored by the best of
   7 votes, the pose's own and the pose shifted 1 (2) cm along each object axis both ways (the
   classifier's ``search_offset``); ``search_1cm_top8``: 1 cm, only the 8 copies with the best
@@ -35,7 +38,16 @@ from typing import Any
 import torch
 from scoring import SETTING_FIGURES, load_for_scoring, metric_options, print_side_by_side
 
-SETTINGS = ("network", "conf_mean", "icp", "gt", "search_1cm", "search_2cm", "search_1cm_top8")
+SETTINGS = (
+    "network",
+    "conf_mean",
+    "icp",
+    "gt",
+    "gt_pose",
+    "search_1cm",
+    "search_2cm",
+    "search_1cm_top8",
+)
 #: setting -> (the classifier's search_offset in metres, its search_copies)
 SEARCH = {"search_1cm": (0.01, 0), "search_2cm": (0.02, 0), "search_1cm_top8": (0.01, 8)}
 
@@ -63,6 +75,25 @@ def icp_translation(
     return t
 
 
+def nearest_gt_copy(
+    R: torch.Tensor,
+    R_gt: torch.Tensor,
+    t_gt: torch.Tensor,
+    copies: torch.Tensor,
+    valid: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ground truth's shape-symmetric copy ``(R_gt S_R, t_gt + R_gt S_t)`` whose rotation
+    is nearest ``R (B, 3, 3)``: the raw pose the network would output with no error.
+    ``copies (B, K, 4, 4)`` with ``valid (B, K)``; returns ``R (B, 3, 3)``, ``t (B, 3)`` (m)."""
+    R_gt, t_gt = R_gt.to(R.dtype), t_gt.to(R.dtype)
+    cand_R = R_gt[:, None] @ copies[..., :3, :3].to(R.dtype)  # (B, K, 3, 3)
+    cand_t = t_gt[:, None] + (R_gt[:, None] @ copies[..., :3, 3:].to(R.dtype)).squeeze(-1)
+    trace = (cand_R * R[:, None]).sum((-1, -2)).masked_fill(~valid, -torch.inf)  # cos of angle
+    k = trace.argmax(1)
+    pick = torch.arange(len(k), device=k.device)
+    return cand_R[pick, k], cand_t[pick, k]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("ckpt", type=Path)
@@ -75,6 +106,7 @@ def main() -> None:
     from dttd.models.heads import AppearanceCopyClassifier
 
     module, dm, loader, _ = load_for_scoring(args.ckpt, args.split)
+    net: Any = module.net  # a DTTDNet: its copies' table and which of them exist
     head = getattr(module.net, "symmetry_head", None)
     if not isinstance(head, AppearanceCopyClassifier):
         raise SystemExit(f"{args.ckpt}: the network has no appearance copy classifier")
@@ -94,6 +126,8 @@ def main() -> None:
             t = icp_translation(pts, R.float(), t.float(), state["surface"]).to(t.dtype)
         elif state["setting"] == "gt":
             t = state["t_gt"].to(t.dtype)
+        elif state["setting"] == "gt_pose":
+            R, t = nearest_gt_copy(R, state["R_gt"], state["t_gt"], state["copies"], state["valid"])
         return R, t, conf
 
     loaders = loader if isinstance(loader, list) else [loader]  # one per evaluation set
@@ -106,8 +140,11 @@ def main() -> None:
             with torch.no_grad():
                 for batch in set_loader:
                     for name in settings:
+                        obj = batch["obj_id"]
                         state.update(setting=name, t_gt=batch["t"], points=batch["points"],
-                                     surface=batch["model_points"].float())  # fmt: skip
+                                     surface=batch["model_points"].float(), R_gt=batch["R"],
+                                     copies=net.symmetry_table[obj],
+                                     valid=net.symmetry_valid[obj])  # fmt: skip
                         head.search_offset, head.search_copies = SEARCH.get(name, (0.0, 0))
                         start = time.perf_counter()
                         out = module(batch)

@@ -430,6 +430,8 @@ VALUE_RANGES: tuple[tuple[str, Callable[[Any], bool], str], ...] = (
      "a multiple of 8, at least 8 (the RGB branch halves it three times)"),
     ("data.num_workers", lambda v: _int(v) and v >= 0, "an integer >= 0"),
     ("model.num_points", lambda v: _int(v) and v >= 1, "an integer >= 1"),
+    ("model.copy_grid_size", lambda v: _int(v) and (v == 0 or v >= 2),
+     "0 (the MLP colour field) or an integer >= 2 (cells per axis)"),
     ("optim.lr", lambda v: _number(v) and v > 0, "a number > 0"),
     ("optim.min_lr", lambda v: _number(v) and v >= 0, "a number >= 0"),
     ("optim.weight_decay", lambda v: _number(v) and v >= 0, "a number >= 0"),

@@ -139,6 +139,9 @@ class DTTDNet(SymmetryCopies, nn.Module):
         is scored by the best of its votes under the raw pose and under the pose shifted that
         far along each object axis (a translation a centimetre off reads another part of the
         print); ``copy_search_copies`` > 0: only that many best copies are searched.
+    copy_grid_size: with ``copy_classifier="appearance"``, > 0: the colour field is a grid of
+        that many cells per axis over each object's box (:mod:`dttd.models.colour_grid`),
+        a table that learns each part of a print where it is seen; 0: the shared MLP field.
     decoder_init_scale: initial gain of the decoder's final LayerNorm (1.0 as official: the
         reconstruction starts with a spread of about 1 m against centimetre-sized objects, and
         the Chamfer term dominates the first part of training; e.g. 0.03 starts it object-sized).
@@ -194,6 +197,7 @@ class DTTDNet(SymmetryCopies, nn.Module):
         copy_inlier_radius: float = 0.0,
         copy_search_offset: float = 0.0,
         copy_search_copies: int = 0,
+        copy_grid_size: int = 0,
     ):
         super().__init__()
         if modality_layers < 0 or pointwise_layers < 0 or modality_layers + pointwise_layers == 0:
@@ -275,6 +279,7 @@ class DTTDNet(SymmetryCopies, nn.Module):
                     eval_points=copy_points_eval,
                     search_offset=copy_search_offset,
                     search_copies=copy_search_copies,
+                    grid_size=copy_grid_size,
                 )
             else:
                 self.symmetry_head = ClassHead(

@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from dttd.geometry import matrix_to_quaternion
+from dttd.models.colour_grid import ColourGrid
 
 __all__ = [
     "ROTATION_REPRS",
@@ -131,6 +132,10 @@ class AppearanceCopyClassifier(_CopyField):
     ``eval_points`` > 0: how many points vote in eval mode (validation, test, inference,
     export); 0: ``points`` as in training.
 
+    ``grid_size`` > 0: the field is a :class:`~dttd.models.colour_grid.ColourGrid` of that
+    many cells per axis over each object's box (set by :meth:`set_surface`) instead of the
+    shared MLP (``width``, ``frequencies``, ``class_dim`` then unused).
+
     ``search_offset`` (m) > 0, in eval mode: each copy's logit is the best of 7 votes, the raw
     pose's and the pose shifted by that distance along each object axis both ways (the vote
     reads the print where the points land, so a translation off by a centimetre reads another
@@ -166,6 +171,7 @@ class AppearanceCopyClassifier(_CopyField):
         eval_points: int = 0,
         search_offset: float = 0.0,
         search_copies: int = 0,
+        grid_size: int = 0,
     ):
         super().__init__(points, frequencies, length)
         if min(inlier_radius, eval_points, search_offset, search_copies) < 0 or surface_points < 1:
@@ -176,8 +182,12 @@ class AppearanceCopyClassifier(_CopyField):
             )
         self.search_offset, self.search_copies = float(search_offset), int(search_copies)
         self.eval_points = int(eval_points) or self.points
-        self.embed = nn.Embedding(num_classes, class_dim)
-        self.field = ClassHead(3 + 6 * frequencies + class_dim, num_classes, 3, (width, width))
+        self.grid: ColourGrid | None = None
+        if grid_size > 0:  # a colour table per object instead of the shared MLP field
+            self.grid = ColourGrid(num_classes, grid_size)
+        else:
+            self.embed = nn.Embedding(num_classes, class_dim)
+            self.field = ClassHead(3 + 6 * frequencies + class_dim, num_classes, 3, (width, width))
         self.log_scale = nn.Parameter(torch.tensor(math.log(4.0)))
         self.inlier_radius = float(inlier_radius)
         size = surface_points if self.inlier_radius > 0 else 0  # no buffer weight when off
@@ -198,8 +208,10 @@ class AppearanceCopyClassifier(_CopyField):
 
     def set_surface(self, model_points: Mapping[int, torch.Tensor]) -> None:
         """Fill the surface buffer from ``{class: (M, 3) metres}``: ``surface_points`` of each
-        class's points, evenly strided (repeated where it has fewer). No-op when
-        ``inlier_radius`` is 0."""
+        class's points, evenly strided (repeated where it has fewer); left empty when
+        ``inlier_radius`` is 0. A grid field takes its boxes from the same points."""
+        if self.grid is not None:
+            self.grid.set_bounds(model_points)
         C, size = self.surface.shape[:2]
         if size == 0:
             return
@@ -229,6 +241,8 @@ class AppearanceCopyClassifier(_CopyField):
 
     def colour_at(self, x: torch.Tensor, obj_id: torch.Tensor) -> torch.Tensor:
         """``x (B, M, 3)`` object coordinates (m) -> the field's colours ``(B, M, 3)``."""
+        if self.grid is not None:
+            return self.grid.colour_at(x, obj_id)
         return self.field(self.fourier(x), obj_id, extra=self.embed(obj_id))
 
     def forward(

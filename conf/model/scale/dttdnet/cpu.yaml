@@ -33,3 +33,4 @@ copy_classifier: appearance  # the copy from a colour field fitted to the pixels
 copy_fit_pose: gt          # the field is fitted where the pixels lie under the ground truth
 copy_points: 64            # points that vote for the copy (a marker's cap, a bottle's print)
 copy_points_eval: 128      # at test time every point votes (the vote's cost matters less there)
+copy_grid_size: 24         # the colour field as a table per object (models/colour_grid.py)
