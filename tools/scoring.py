@@ -72,5 +72,6 @@ SETTING_FIGURES: tuple[Figure, ...] = (
     ("add_auc", "ADD AUC", 2),
     ("add_lt_2cm", "ADD<2cm %", 1),
     ("rot_err_sym_median", "R sym. deg", 1),
+    ("rot_err_shape_median", "R shape deg", 1),
     ("mssd_ar", "AR MSSD", 2),
 )
