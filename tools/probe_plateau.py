@@ -23,16 +23,19 @@ import time
 from pathlib import Path
 from typing import Any
 
+from dttd.metrics.spec import metric
+
 ROOT = Path(__file__).resolve().parents[1]
 
-#: (figure of test/metrics.json's pooled block, printed name, decimals)
+#: the figures printed, keys of test/metrics.json's pooled block (labels and decimals from the
+#: metric table, dttd.metrics.spec)
 FIGURES = (
-    ("add_auc", "ADD AUC", 2),
-    ("adds_auc", "ADD-S AUC", 2),
-    ("rot_err_sym_median", "R app.-aware deg", 1),
-    ("rot_err_shape_median", "R shape-aware deg", 1),
-    ("trans_err_median", "t median m", 4),
-    ("mssd_ar", "AR MSSD", 2),
+    "add_auc",
+    "adds_auc",
+    "rot_err_sym_median",
+    "rot_err_shape_median",
+    "trans_err_median",
+    "mssd_ar",
 )
 
 
@@ -74,8 +77,10 @@ def main(argv: list[str] | None = None) -> None:
     print("| steps | " + " | ".join(str(r["steps"]) for r in results.values()) + " |")
     print("| wall time (train + test) | "
           + " | ".join(f"{r['seconds'] / 60:.1f} min" for r in results.values()) + " |")  # fmt: skip
-    for key, label, digits in FIGURES:
-        print(f"| {label} | " + " | ".join(f"{r[key]:.{digits}f}" for r in results.values()) + " |")
+    for key in FIGURES:
+        spec = metric(key)
+        cells = " | ".join(f"{r[key]:.{spec.decimals}f}" for r in results.values())
+        print(f"| {spec.label} | {cells} |")
     lengths = list(results)
     for short, long in itertools.pairwise(lengths):
         delta = results[long]["add_auc"] - results[short]["add_auc"]

@@ -38,6 +38,8 @@ from typing import Any
 import torch
 from scoring import SETTING_FIGURES, load_for_scoring, metric_options, print_side_by_side
 
+from dttd.geometry import equivalent_poses
+
 SETTINGS = (
     "network",
     "conf_mean",
@@ -86,8 +88,7 @@ def nearest_gt_copy(
     is nearest ``R (B, 3, 3)``: the raw pose the network would output with no error.
     ``copies (B, K, 4, 4)`` with ``valid (B, K)``; returns ``R (B, 3, 3)``, ``t (B, 3)`` (m)."""
     R_gt, t_gt = R_gt.to(R.dtype), t_gt.to(R.dtype)
-    cand_R = R_gt[:, None] @ copies[..., :3, :3].to(R.dtype)  # (B, K, 3, 3)
-    cand_t = t_gt[:, None] + (R_gt[:, None] @ copies[..., :3, 3:].to(R.dtype)).squeeze(-1)
+    cand_R, cand_t = equivalent_poses(R_gt, t_gt, copies.to(R.dtype))  # (B, K, 3, 3), (B, K, 3)
     trace = (cand_R * R[:, None]).sum((-1, -2)).masked_fill(~valid, -torch.inf)  # cos of angle
     k = trace.argmax(1)
     pick = torch.arange(len(k), device=k.device)

@@ -16,6 +16,7 @@ import torch
 __all__ = [
     "backproject",
     "backproject_np",
+    "equivalent_poses",
     "is_rotation_np",
     "lower_median",
     "matrix_to_quaternion",
@@ -113,6 +114,23 @@ def transform_points(R: torch.Tensor, t: torch.Tensor, points: torch.Tensor) -> 
         ``(..., M, 3)`` transformed points ``R p + t``.
     """
     return points @ R.transpose(-1, -2) + t.unsqueeze(-2)
+
+
+def equivalent_poses(
+    R: torch.Tensor, t: torch.Tensor, transforms: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The poses that look like ``(R, t)`` under each object-frame transform ``S = [S_R | S_t]``
+    (a symmetry): ``(R S_R, R S_t + t)``.
+
+    Args:
+        R: ``(..., 3, 3)``; t: ``(..., 3)`` metres.
+        transforms: ``(..., K, 4, 4)`` metres.
+    Returns:
+        ``(..., K, 3, 3)`` rotations and ``(..., K, 3)`` translations.
+    """
+    R_k = R[..., None, :, :] @ transforms[..., :3, :3]
+    t_k = t[..., None, :] + (R[..., None, :, :] @ transforms[..., :3, 3:]).squeeze(-1)
+    return R_k, t_k
 
 
 def lower_median(x: torch.Tensor, dim: int = 1) -> torch.Tensor:

@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import torch
 
-from dttd.geometry import random_rotation
 from dttd.models import DTTDNet
 from dttd.models.colour_grid import ColourGrid
 from dttd.models.heads import AppearanceCopyClassifier
 
-from .test_symmetry_head import BOX, CAN, TINY_NET, _table
+from .test_symmetry_head import BOX, BOX_EXTENT, CAN, TINY_NET, _table, box_print_vote
 
 
 def _cell_point(grid: ColourGrid, c: int, i: int, j: int, k: int) -> torch.Tensor:
@@ -56,38 +55,22 @@ def test_a_grid_field_fitted_at_the_ground_truth_tells_the_copy():
     per view): fitting the grid to the pixels at the ground truth's copy is enough for the
     vote's argmax to tell the copy."""
     gen = torch.Generator().manual_seed(0)
-    table, _ = _table(BOX)
     clf = AppearanceCopyClassifier(num_classes=1, points=48, grid_size=8)
-    extent = torch.tensor([0.1, 0.06, 0.03])
+    extent = torch.tensor(BOX_EXTENT)
     clf.set_surface({0: torch.stack([-extent / 2, extent / 2])})
     opt = torch.optim.Adam(clf.parameters(), lr=0.05)
 
-    def batch(B=64, N=48):
-        x = (torch.rand(B, N, 3, generator=gen) - 0.5) * extent
-        s = x.sign()
-        colour = torch.stack([s[..., 0] * s[..., 1], s[..., 0] * s[..., 2], 0 * s[..., 0]], -1)
-        colour = colour + 0.5 * torch.randn(B, 1, 3, generator=gen)
-        R_gt = random_rotation(B, generator=gen)
-        t_gt = torch.randn(B, 3, generator=gen) * 0.1 + torch.tensor([0.0, 0.0, 0.8])
-        points = x @ R_gt.transpose(1, 2) + t_gt[:, None]
-        k = torch.randint(0, 4, (B,), generator=gen)
-        S = table[0, k]
-        R_raw, t_raw = R_gt @ S[:, :3, :3], t_gt + (R_gt @ S[:, :3, 3:]).squeeze(-1)
-        copies = table[0].expand(B, -1, -1, -1)
-        logits, fit = clf(colour, points, R_raw, t_raw, copies, torch.zeros(B, dtype=torch.long))
-        return logits, fit, k
-
     with torch.no_grad():
-        logits, _, k = batch(B=256)
+        logits, _, k = box_print_vote(clf, gen, B=256)
     assert (logits.argmax(-1) == k).float().mean() < 0.5  # all colours 0: no better than a guess
     for _ in range(60):
-        _, fit, k = batch()
+        _, fit, k = box_print_vote(clf, gen)
         loss = fit.gather(1, k[:, None]).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
     with torch.no_grad():
-        logits, _, k = batch(B=256)
+        logits, _, k = box_print_vote(clf, gen, B=256)
     assert (logits.argmax(-1) == k).float().mean() > 0.9
 
 

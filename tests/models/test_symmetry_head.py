@@ -35,6 +35,30 @@ def _table(*sets: Symmetries, steps: int = 12):
     return table, torch.tensor([len(T) for T in Ts])
 
 
+#: the object-frame extent (m) of the box that :func:`box_print_vote` prints
+BOX_EXTENT = (0.1, 0.06, 0.03)
+
+
+def box_print_vote(clf, gen: torch.Generator, B: int = 64, N: int = 48):
+    """One batch of a box coloured by the signs of x y and x z in its object frame, each view
+    with a brightness offset and its raw pose at a random one of the box's 4 copies, through
+    the copy classifier ``clf``: ``(logits (B, 4), fit (B, 4), the true copy (B,))``."""
+    table, _ = _table(BOX)
+    x = (torch.rand(B, N, 3, generator=gen) - 0.5) * torch.tensor(BOX_EXTENT)
+    s = x.sign()
+    colour = torch.stack([s[..., 0] * s[..., 1], s[..., 0] * s[..., 2], 0 * s[..., 0]], -1)
+    colour = colour + 0.5 * torch.randn(B, 1, 3, generator=gen)  # lighting shifts a view
+    R_gt = random_rotation(B, generator=gen)
+    t_gt = torch.randn(B, 3, generator=gen) * 0.1 + torch.tensor([0.0, 0.0, 0.8])
+    points = x @ R_gt.transpose(1, 2) + t_gt[:, None]
+    k = torch.randint(0, 4, (B,), generator=gen)
+    S = table[0, k]
+    R_raw, t_raw = R_gt @ S[:, :3, :3], t_gt + (R_gt @ S[:, :3, 3:]).squeeze(-1)
+    copies = table[0].expand(B, -1, -1, -1)
+    logits, fit = clf(colour, points, R_raw, t_raw, copies, torch.zeros(B, dtype=torch.long))
+    return logits, fit, k
+
+
 @pytest.mark.parametrize("sym", [BOX, CAN], ids=["box", "can"])
 def test_canonical_target_is_the_same_for_every_symmetric_copy(sym):
     """The point of the canonical target: poses that look alike get one regression target."""
@@ -211,24 +235,11 @@ def test_appearance_copy_classifier_learns_the_copy_from_the_colour_fit_alone():
     from dttd.models.heads import AppearanceCopyClassifier
 
     gen = torch.Generator().manual_seed(0)
-    table, _ = _table(BOX)
     clf = AppearanceCopyClassifier(num_classes=1, width=32, points=48)
     opt = torch.optim.Adam(clf.parameters(), lr=3e-3)
 
     def batch(B=64, N=48):
-        x = (torch.rand(B, N, 3, generator=gen) - 0.5) * torch.tensor([0.1, 0.06, 0.03])
-        s = x.sign()
-        colour = torch.stack([s[..., 0] * s[..., 1], s[..., 0] * s[..., 2], 0 * s[..., 0]], -1)
-        colour = colour + 0.5 * torch.randn(B, 1, 3, generator=gen)  # lighting shifts a view
-        R_gt = random_rotation(B, generator=gen)
-        t_gt = torch.randn(B, 3, generator=gen) * 0.1 + torch.tensor([0.0, 0.0, 0.8])
-        points = x @ R_gt.transpose(1, 2) + t_gt[:, None]
-        k = torch.randint(0, 4, (B,), generator=gen)
-        S = table[0, k]
-        R_raw, t_raw = R_gt @ S[:, :3, :3], t_gt + (R_gt @ S[:, :3, 3:]).squeeze(-1)
-        copies = table[0].expand(B, -1, -1, -1)
-        logits, fit = clf(colour, points, R_raw, t_raw, copies, torch.zeros(B, dtype=torch.long))
-        return logits, fit, k
+        return box_print_vote(clf, gen, B, N)
 
     with torch.no_grad():
         logits, fit, k = batch(B=256)

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from dttd.geometry import transform_points
+from dttd.geometry import equivalent_poses, transform_points
 
 __all__ = [
     "DEFAULT_CHUNK_SIZE",
@@ -356,8 +356,7 @@ def mssd(
     K = S.shape[1]
     out = []
     for sl in _instance_chunks(B, K * M, chunk_size):
-        Rs = R_gt[sl, None] @ S[sl, :, :3, :3]  # (b, K, 3, 3) the equivalent ground truths
-        ts = t_gt[sl, None] + (R_gt[sl, None] @ S[sl, :, :3, 3:]).squeeze(-1)  # (b, K, 3)
+        Rs, ts = equivalent_poses(R_gt[sl], t_gt[sl], S[sl])  # the equivalent ground truths
         D = R_pred[sl, None] - Rs
         e = t_pred[sl, None] - ts
         p = _points_of(points, sl)
@@ -434,8 +433,7 @@ def mspd(
     for sl in _instance_chunks(B, (n_sym + 1) * M, chunk_size):
         p = _points_of(points, sl)
         est = project_points(K[sl, None], transform_points(R_pred[sl], t_pred[sl], p)[:, None])
-        Rs = R_gt[sl, None] @ S[sl, :, :3, :3]  # (b, K, 3, 3) the equivalent ground truths
-        ts = t_gt[sl, None] + (R_gt[sl, None] @ S[sl, :, :3, 3:]).squeeze(-1)  # (b, K, 3)
+        Rs, ts = equivalent_poses(R_gt[sl], t_gt[sl], S[sl])  # the equivalent ground truths
         p = p[:, None] if p.ndim == 3 else p  # (b, 1, M, 3) or (M, 3)
         gt = project_points(K[sl, None], p @ Rs.transpose(-1, -2) + ts.unsqueeze(-2))
         out.append((est - gt).norm(dim=-1).amax(dim=-1).amin(dim=-1))  # (b, K, M) -> (b,)

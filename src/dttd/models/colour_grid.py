@@ -36,6 +36,7 @@ class ColourGrid(nn.Module):
 
     lower: torch.Tensor
     upper: torch.Tensor
+    corner_offsets: torch.Tensor
 
     def __init__(self, num_classes: int, size: int = 24, half_extent: float = 0.15):
         super().__init__()
@@ -48,6 +49,10 @@ class ColourGrid(nn.Module):
         self.colours = nn.Parameter(torch.zeros(num_classes * size**3, 3))
         self.register_buffer("lower", torch.full((num_classes, 3), -float(half_extent)))
         self.register_buffer("upper", torch.full((num_classes, 3), float(half_extent)))
+        # each corner's offset in the flat table from its cell's lower corner (fixed by the
+        # size: not saved with the weights)
+        step = torch.tensor([size * size, size, 1])
+        self.register_buffer("corner_offsets", (_CORNERS * step).sum(-1), persistent=False)
 
     def set_bounds(self, model_points: Mapping[int, torch.Tensor], margin: float = 0.005) -> None:
         """Each class's box from its model points ``{class: (M, 3) metres}``, ``margin`` (m)
@@ -68,8 +73,7 @@ class ColourGrid(nn.Module):
         frac = u - cell  # (B, M, 3) in [0, 1]
         i = cell.long()
         base = (i[..., 0] * G + i[..., 1]) * G + i[..., 2] + (obj_id * G**3)[:, None]  # (B, M)
-        step = torch.tensor([G * G, G, 1], device=x.device)
-        flat = base[..., None] + (_CORNERS.to(x.device) * step).sum(-1)  # (B, M, 8)
+        flat = base[..., None] + self.corner_offsets  # (B, M, 8)
         ax = torch.stack([1 - frac, frac], dim=-1)  # (B, M, 3, 2): lower, upper corner weights
         w = ax[..., 0, :, None, None] * ax[..., 1, None, :, None] * ax[..., 2, None, None, :]
         w = w.flatten(-3)  # (B, M, 8) in _CORNERS' order (x slowest)

@@ -21,7 +21,7 @@ from typing import Any, Literal
 
 import torch
 
-from dttd.geometry import quaternion_to_matrix, transform_points
+from dttd.geometry import equivalent_poses, quaternion_to_matrix, transform_points
 
 __all__ = [
     "PoseLoss",
@@ -106,8 +106,7 @@ def nearest_symmetric_target(
     """
     with torch.no_grad():
         S = symmetries.to(R.dtype)
-        R_k = R_gt[:, None] @ S[..., :3, :3]  # (B, K, 3, 3)
-        t_k = t_gt[:, None] + (R_gt[:, None] @ S[..., :3, 3:]).squeeze(-1)  # (B, K, 3)
+        R_k, t_k = equivalent_poses(R_gt, t_gt, S)  # (B, K, 3, 3), (B, K, 3)
         mu = model_points.mean(dim=1)  # (B, 3)
         sigma = model_points.transpose(1, 2) @ model_points / model_points.shape[1]  # (B, 3, 3)
         # Mean squared ADD to copy k, without the terms that do not depend on k (tr(R S R^T) is
