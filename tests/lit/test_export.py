@@ -29,12 +29,13 @@ RECIPE = (
     "++model.head_norm=true",
 )
 MODELS = {
-    # m2p1 with the colour grid, m8p4 with the MLP colour field: both fields export
+    # m2p1 with the colour grid and the ray vote, m8p4 with the MLP colour field: both export
     "m2p1": (
         "model=m2p1",
         *RECIPE,
         "++model.copy_classifier=appearance",
         "++model.copy_grid_size=4",
+        "++model.copy_ray_tolerance=0.01",
     ),
     "m8p4+GFF": ("model=m8p4", "+gff=true", *RECIPE, "++model.copy_classifier=appearance"),
     "densefusion": ("model=densefusion", *RECIPE[:4], "++model.refine_iterations=1"),

@@ -63,6 +63,11 @@ def test_tiny_run_writes_the_documented_outputs(tiny_cfg, tmp_path):
     with open(test_dir / "per_instance.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == count and all(r["frame"].startswith("synthetic") for r in rows)
+    # the instances' MSSD and diameters give the pooled AR MSSD again (the sweep claims' figure)
+    from dttd.reports.stats import read_per_instance
+
+    recall = read_per_instance(test_dir / "per_instance.csv")["mssd_recall"]
+    assert 100 * recall.mean() == pytest.approx(metrics["all"]["mssd_ar"], abs=1e-6)
     per_object = json.loads((test_dir / "per_object.json").read_text())
     assert [r["object"] for r in per_object[-2:]] == ["all (pooled)", "mean of objects"]
     assert "baseline (centroid, identity R)" in (test_dir / "comparison.md").read_text()

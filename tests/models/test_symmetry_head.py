@@ -523,3 +523,52 @@ def test_search_offset_scores_each_copy_by_its_best_shifted_vote_in_eval_mode():
     torch.testing.assert_close(top1[rows, best], by_hand.masked_fill(~valid, 0)[rows, best])
     with pytest.raises(ValueError, match="search_offset"):
         AppearanceCopyClassifier(num_classes=1, search_offset=-0.01)
+
+
+def test_a_pixel_whose_depth_is_off_the_object_votes_where_its_ray_meets_it():
+    """``ray_tolerance``: a point whose depth puts it farther than the tolerance from the posed
+    surface (the room behind a thin object) is read where its camera ray meets the surface, the
+    face nearest the camera where the ray crosses two; a point on the surface, a class without
+    a surface and a tolerance of 0 keep where the depth puts them."""
+    from dttd.models.heads import AppearanceCopyClassifier
+
+    side = torch.linspace(-0.05, 0.05, 21)  # 5 mm apart
+    u, v = torch.meshgrid(side, side, indexing="ij")
+    face = torch.stack([u.flatten(), v.flatten(), torch.zeros(441)], -1)
+    slab = torch.cat([face, face + torch.tensor([0.0, 0.0, 0.03])])  # two faces, 3 cm apart
+    clf = AppearanceCopyClassifier(num_classes=2, points=4, ray_tolerance=0.01,
+                                   surface_points=len(slab))  # fmt: skip
+    clf.set_surface({0: slab})
+    R, t = torch.eye(3)[None], torch.tensor([[0.0, 0.0, 0.5]])  # the z = 0 face nearest
+    on = torch.tensor([[0.02, -0.01, 0.0], [0.0, 0.04, 0.0], [-0.03, 0.0, 0.03], [0.01, 0.01, 0.0]])
+    true = on + t  # camera frame
+    depth_off = true.clone()
+    depth_off[:2] *= 2.0  # the same rays, a metre away: the room behind
+    obj = torch.tensor([0])
+    read = clf.read_along_rays(depth_off[None], R, t, obj)[0]
+    assert torch.allclose(read[:2], on[:2], atol=1e-6)  # the nearer face's point on the ray
+    assert torch.equal(read[2:], clf.local_coordinates(true[None], R, t)[0][2:])  # kept
+    none = clf.read_along_rays(depth_off[None], R, t, torch.tensor([1]))[0]  # no surface
+    assert torch.equal(none, clf.local_coordinates(depth_off[None], R, t)[0])
+    # The vote and the fit read the off-depth pixels as if their depth were right.
+    gen = torch.Generator().manual_seed(3)
+    colours = torch.randn(1, 4, 3, generator=gen)
+    copies = torch.eye(4).repeat(1, 3, 1, 1)
+    copies[0, 1:, :3, :3] = random_rotation(2, generator=gen)
+    with_ray = [clf(colours, p[None], R, t, copies, obj)[0] for p in (true, depth_off)]
+    assert torch.allclose(with_ray[0], with_ray[1])
+    fits = [clf.fit_at(colours, p[None], R, t, obj) for p in (true, depth_off)]
+    assert torch.allclose(fits[0], fits[1])
+    clf.ray_tolerance = 0.0
+    assert not torch.allclose(clf(colours, depth_off[None], R, t, copies, obj)[0], with_ray[0])
+    # Under a rotated pose too: the ray's hit, in the object frame.
+    clf.ray_tolerance = 0.01
+    axis, angle = torch.tensor([1.0, 1.0, 0.0]) / 2**0.5, torch.tensor(0.7)  # 40 deg
+    cross = torch.linalg.cross(torch.eye(3), axis.expand(3, 3))  # rows: e_i x axis
+    R2 = (torch.eye(3) * angle.cos() - cross * angle.sin()
+          + (1 - angle.cos()) * torch.outer(axis, axis))[None]  # fmt: skip
+    assert R2[0, 2, 2] > 0.7  # the slab's +z points away: the z = 0 face is the nearer one
+    on2 = face[[30, 200, 321]]
+    seen = on2 @ R2[0].T + t
+    read2 = clf.read_along_rays(seen[None] * 1.8, R2, t, obj)[0]
+    assert torch.allclose(read2, on2, atol=1e-5)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import yaml
@@ -32,9 +33,12 @@ def block(
 def write_done_job(root: Path, job: Job, figures: dict, per_object: dict | None = None,
                    instances: list[tuple[float, float, float]] | None = None,
                    strength: float = 1.0, preset: str = "ablation_cpu",
-                   baseline: dict | None = None, source: str = "synthetic") -> Path:  # fmt: skip
+                   baseline: dict | None = None, source: str = "synthetic",
+                   columns: Mapping[str, Sequence[float]] | None = None) -> Path:  # fmt: skip
     """A finished job: ``figures`` is the pooled block, ``per_object`` name -> block,
-    ``instances`` (add, adds, depth_add) rows of per_instance.csv (no file when None)."""
+    ``instances`` (add, adds, depth_add) rows of per_instance.csv (no file when None),
+    ``columns`` more per_instance.csv columns (name -> one value per instance, e.g.
+    ``rot_err_sym_deg`` in degrees, ``mssd`` and ``diameter`` in metres)."""
     d = job_dir(root, job.key)
     (d / "test").mkdir(parents=True, exist_ok=True)
     per_object = per_object or {"mac_cheese_modified": figures}
@@ -49,7 +53,9 @@ def write_done_job(root: Path, job: Job, figures: dict, per_object: dict | None 
     if instances is not None:
         with open(d / "test" / "per_instance.csv", "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["frame", "obj_id", "name", "add", "adds", "add_or_adds", "depth_add"])
+            extra = dict(columns or {})
+            w.writerow(["frame", "obj_id", "name", "add", "adds", "add_or_adds", "depth_add",
+                        *extra])  # fmt: skip
             for i, (add, adds, depth) in enumerate(instances):
                 w.writerow(
                     [
@@ -60,6 +66,7 @@ def write_done_job(root: Path, job: Job, figures: dict, per_object: dict | None 
                         adds,
                         add,
                         depth,
+                        *(values[i] for values in extra.values()),
                     ]
                 )
     config = {"preset": preset, "preset_description": "test preset", "seed": int(job.seed or 0),

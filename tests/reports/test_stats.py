@@ -17,6 +17,8 @@ from dttd.reports.stats import (
     bootstrap_difference,
     bootstrap_difference_of_differences,
     bootstrap_figure,
+    instance_mssd_recall,
+    read_per_instance,
     verdict,
 )
 
@@ -152,4 +154,55 @@ def test_verdict_reads_the_side_of_zero_and_the_figures_direction():
     assert verdict(around) == "within noise (undecided)" and around.includes_zero
     assert verdict(down, higher_is_better=False) == "reproduced"  # an error that fell
     with pytest.raises(KeyError, match="known"):
-        bootstrap_figure([_run(np.random.default_rng(0), n=5)], "mssd_ar")
+        bootstrap_figure([_run(np.random.default_rng(0), n=5)], "vsd_ar")
+
+
+def _mssd_run(rng, n=150):
+    """MSSD (m) spread across BOP's thresholds of two object sizes, with a failure (inf) and an
+    instance whose MSSD was not computed (NaN)."""
+    diameter = np.where(np.arange(n) % 2 == 0, 0.1, 0.25)
+    mssd = rng.uniform(0.0, 0.6, n) * diameter
+    mssd[[4, 9]] = [np.inf, np.nan]
+    return mssd, diameter
+
+
+def test_ar_mssd_is_the_mean_of_the_instances_mssd_recalls_as_the_metric_code_computes_it():
+    mssd, diameter = _mssd_run(np.random.default_rng(7))
+    recall = instance_mssd_recall(mssd, diameter)
+    assert recall.shape == mssd.shape and 0.0 <= recall.min() <= recall.max() <= 1.0
+    assert recall[4] == 0.0 and recall[9] == 0.0  # a failure passes no threshold
+    expect = F.mssd_recall(torch.as_tensor(mssd), torch.as_tensor(diameter))
+    assert 100.0 * recall.mean() == pytest.approx(expect, abs=1e-9)
+    assert FIGURES["mssd_ar"]({"mssd_recall": recall[None]})[0] == pytest.approx(expect, abs=1e-9)
+    # 0.25 m on a 1 m object passes 0.30 to 0.50 but not 0.25 (strict): 5 of the 10 thresholds
+    assert instance_mssd_recall(np.array([0.25]), np.array([1.0]))[0] == pytest.approx(0.5)
+
+
+def test_read_per_instance_derives_the_mssd_recall_only_from_mssd_and_the_diameter(tmp_path):
+    mssd, diameter = _mssd_run(np.random.default_rng(8), n=12)
+    head = "frame,obj_id,name,add,adds,add_or_adds,depth_add,mssd"
+    rows = [f"f{i},1,box,0.01,0.01,0.01,0.2,{m}" for i, m in enumerate(mssd)]
+    old = tmp_path / "old.csv"
+    old.write_text("\n".join([head, *rows]) + "\n")
+    new = tmp_path / "new.csv"
+    new.write_text("\n".join([f"{head},diameter", *(f"{r},{d}" for r, d in zip(rows, diameter))]))
+    assert "mssd_recall" not in read_per_instance(old)  # no diameter: no AR MSSD per instance
+    got = read_per_instance(new)
+    assert np.array_equal(got["mssd_recall"], instance_mssd_recall(mssd, diameter))
+
+
+def test_a_paired_median_difference_is_the_difference_of_the_medians_and_lower_reads_better():
+    rng = np.random.default_rng(9)
+    base = _run(rng, n=301)
+    shifted = {**base, "rot_err_sym_deg": base["rot_err_sym_deg"] - 7.0}  # every instance 7 deg
+    diff = bootstrap_difference([shifted], [base], "rot_err_sym_median")
+    assert diff.mean == pytest.approx(-7.0) and diff.lo == pytest.approx(-7.0)
+    assert diff.hi == pytest.approx(-7.0)
+    # A change that is not a shift: the point is the difference of the two medians (numpy's),
+    # the interval lies around it, and a fall of the error reads as reproduced.
+    better = {**base, "rot_err_sym_deg": base["rot_err_sym_deg"] * rng.uniform(0.5, 0.9, 301)}
+    diff = bootstrap_difference([better], [base], "rot_err_sym_median")
+    expect = np.median(better["rot_err_sym_deg"]) - np.median(base["rot_err_sym_deg"])
+    assert diff.mean == pytest.approx(expect, abs=1e-12) and diff.lo <= expect <= diff.hi < 0
+    assert verdict(diff, higher_is_better=False) == "reproduced"
+    assert verdict(diff, higher_is_better=True) == "not reproduced (reversed)"

@@ -304,8 +304,11 @@ def test_claims_are_paired_differences_with_the_papers_difference_beside(tmp_pat
     spec = _claim_spec([("GFF helps", "M8P4 + GFF", "M8P4"), ("GFF hurts", "M8P4", "M8P4 + GFF")])
     claims = build_claims(spec, build_table(spec, collect(jobs, tmp_path)))
     helps = [c for c in claims if c.claim.claim == "GFF helps"]
-    assert [c.key for c in helps] == ["add_auc", "adds_auc"]
+    assert [c.key for c in helps] == ["add_auc", "adds_auc", "rot_err_sym_median", "mssd_ar"]
     assert helps[0].reading == "reproduced" and helps[0].measured.seeds == 3
+    # these jobs wrote no rotation errors or diameters per instance: said, not measured
+    assert helps[2].measured is None and helps[3].measured is None
+    assert helps[2].reading == "no per-instance rot_err_sym_deg in this job's outputs (job b0)"
     assert helps[0].published == pytest.approx(73.31 - 72.03)
     hurts = next(c for c in claims if c.claim.claim == "GFF hurts")
     assert hurts.reading == "not reproduced (reversed)"
@@ -336,8 +339,9 @@ def test_claims_without_both_rows_say_why_and_growth_reads_the_swept_extremes(tm
             jobs += [a, b]  # fmt: skip
     claims = build_claims(spec, build_table(spec, collect(jobs, tmp_path)))
     growth = [c for c in claims if " vs " in c.where]
-    assert [c.where for c in growth] == ["strength 2.0 vs 0.03"] * 2
+    assert [c.where for c in growth] == ["strength 2.0 vs 0.03"] * 4
     assert growth[0].reading == "reproduced" and growth[0].published is None
+    assert growth[3].reading.startswith("no per-instance mssd and diameter in this job's outputs")
     missing = [c for c in claims if c.claim.than == "C"]
     assert missing and all(c.measured is None for c in missing)
     assert all(c.reading == "row not in this sweep's results" for c in missing)

@@ -432,6 +432,7 @@ VALUE_RANGES: tuple[tuple[str, Callable[[Any], bool], str], ...] = (
     ("model.num_points", lambda v: _int(v) and v >= 1, "an integer >= 1"),
     ("model.copy_grid_size", lambda v: _int(v) and (v == 0 or v >= 2),
      "0 (the MLP colour field) or an integer >= 2 (cells per axis)"),
+    ("model.copy_ray_tolerance", lambda v: _number(v) and v >= 0, "a number >= 0 (metres)"),
     ("optim.lr", lambda v: _number(v) and v > 0, "a number > 0"),
     ("optim.min_lr", lambda v: _number(v) and v >= 0, "a number >= 0"),
     ("optim.weight_decay", lambda v: _number(v) and v >= 0, "a number >= 0"),

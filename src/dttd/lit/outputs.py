@@ -49,6 +49,7 @@ PER_INSTANCE_COLUMNS: tuple[tuple[str, str, int], ...] = (
     ("mssd", "mssd", 6),
     ("mspd", "mspd_px", 4),
     ("vsd_recall", "vsd_recall", 4),
+    ("diameter", "diameter", 6),  # metres: with mssd, the per-instance BOP recall (reports)
 )
 
 #: The figures of the model-vs-baseline comparison: the table's columns that have a direction.

@@ -142,6 +142,10 @@ class DTTDNet(SymmetryCopies, nn.Module):
     copy_grid_size: with ``copy_classifier="appearance"``, > 0: the colour field is a grid of
         that many cells per axis over each object's box (:mod:`dttd.models.colour_grid`),
         a table that learns each part of a print where it is seen; 0: the shared MLP field.
+    copy_ray_tolerance: with ``copy_classifier="appearance"``, > 0 (m): a voting point whose
+        depth puts it farther than that from the object's surface under the pose is read where
+        its pixel's camera ray meets the posed surface (the depth of a thin or dark object is
+        often the room behind it); 0: where its depth puts it.
     decoder_init_scale: initial gain of the decoder's final LayerNorm (1.0 as official: the
         reconstruction starts with a spread of about 1 m against centimetre-sized objects, and
         the Chamfer term dominates the first part of training; e.g. 0.03 starts it object-sized).
@@ -198,6 +202,7 @@ class DTTDNet(SymmetryCopies, nn.Module):
         copy_search_offset: float = 0.0,
         copy_search_copies: int = 0,
         copy_grid_size: int = 0,
+        copy_ray_tolerance: float = 0.0,
     ):
         super().__init__()
         if modality_layers < 0 or pointwise_layers < 0 or modality_layers + pointwise_layers == 0:
@@ -280,6 +285,7 @@ class DTTDNet(SymmetryCopies, nn.Module):
                     search_offset=copy_search_offset,
                     search_copies=copy_search_copies,
                     grid_size=copy_grid_size,
+                    ray_tolerance=copy_ray_tolerance,
                 )
             else:
                 self.symmetry_head = ClassHead(

@@ -153,6 +153,15 @@ class AppearanceCopyClassifier(_CopyField):
     (shape symmetries map the surface onto itself). The surface is ``surface_points`` of each
     class's model points, a buffer filled by :meth:`set_surface` (saved with the weights); a
     class without them, or an instance with no point that near, keeps all its points.
+
+    ``ray_tolerance`` (m) > 0: a voting point farther than that outside the surface's bounding
+    box under the pose is read where its pixel's camera ray meets the posed surface instead (of
+    the surface points within ``ray_radius`` of the ray, the one nearest it on the layer nearest
+    the camera; the one nearest the ray where none is that near), in the vote and in the fit. A pixel's colour is the object's whatever its
+    depth says, and under DTTD-Mobile-level noise the depth of a thin or dark object is often
+    the room behind it or a neighbour's (a standing marker's points mostly are): the vote then
+    reads the print where the colour came from, not where the depth put it. Uses the same
+    ``surface`` buffer as ``inlier_radius``.
     """
 
     surface: torch.Tensor
@@ -172,14 +181,22 @@ class AppearanceCopyClassifier(_CopyField):
         search_offset: float = 0.0,
         search_copies: int = 0,
         grid_size: int = 0,
+        ray_tolerance: float = 0.0,
+        ray_radius: float = 0.005,
     ):
         super().__init__(points, frequencies, length)
-        if min(inlier_radius, eval_points, search_offset, search_copies) < 0 or surface_points < 1:
+        if (
+            min(inlier_radius, eval_points, search_offset, search_copies, ray_tolerance) < 0
+            or surface_points < 1
+            or not ray_radius > 0
+        ):
             raise ValueError(
-                f"need inlier_radius, eval_points, search_offset, search_copies >= 0 and "
-                f"surface_points >= 1, got {inlier_radius}, {eval_points}, {search_offset}, "
-                f"{search_copies}, {surface_points}"
+                f"need inlier_radius, eval_points, search_offset, search_copies, ray_tolerance "
+                f">= 0, surface_points >= 1 and ray_radius > 0, got {inlier_radius}, "
+                f"{eval_points}, {search_offset}, {search_copies}, {ray_tolerance}, "
+                f"{surface_points}, {ray_radius}"
             )
+        self.ray_tolerance, self.ray_radius = float(ray_tolerance), float(ray_radius)
         self.search_offset, self.search_copies = float(search_offset), int(search_copies)
         self.eval_points = int(eval_points) or self.points
         self.grid: ColourGrid | None = None
@@ -190,7 +207,8 @@ class AppearanceCopyClassifier(_CopyField):
             self.field = ClassHead(3 + 6 * frequencies + class_dim, num_classes, 3, (width, width))
         self.log_scale = nn.Parameter(torch.tensor(math.log(4.0)))
         self.inlier_radius = float(inlier_radius)
-        size = surface_points if self.inlier_radius > 0 else 0  # no buffer weight when off
+        wants_surface = self.inlier_radius > 0 or self.ray_tolerance > 0
+        size = surface_points if wants_surface else 0  # no buffer weight when off
         self.register_buffer("surface", torch.zeros(num_classes, size, 3))
         self.register_buffer("surface_set", torch.zeros(num_classes, dtype=torch.bool))
         self._register_load_state_dict_pre_hook(self._keep_surface_if_absent)
@@ -209,7 +227,8 @@ class AppearanceCopyClassifier(_CopyField):
     def set_surface(self, model_points: Mapping[int, torch.Tensor]) -> None:
         """Fill the surface buffer from ``{class: (M, 3) metres}``: ``surface_points`` of each
         class's points, evenly strided (repeated where it has fewer); left empty when
-        ``inlier_radius`` is 0. A grid field takes its boxes from the same points."""
+        ``inlier_radius`` and ``ray_tolerance`` are 0. A grid field takes its boxes from the same
+        points."""
         if self.grid is not None:
             self.grid.set_bounds(model_points)
         C, size = self.surface.shape[:2]
@@ -231,13 +250,52 @@ class AppearanceCopyClassifier(_CopyField):
         instance: uniform over the points within ``inlier_radius`` of the surface (all points
         where there is no surface or no such point)."""
         B, N, _ = local.shape
-        if self.surface.shape[1] == 0:
+        if self.inlier_radius <= 0 or self.surface.shape[1] == 0:  # (the ray's surface only)
             return local.new_full((B, N), 1.0 / N)
         near = torch.cdist(local, self.surface[obj_id]).amin(-1) < self.inlier_radius
         near = near | ~self.surface_set[obj_id][:, None]
         near = torch.where(near.any(1, keepdim=True), near, torch.ones_like(near))
         w = near.to(local.dtype)
         return w / w.sum(1, keepdim=True)
+
+    def read_along_rays(self, points, R, t, obj_id) -> torch.Tensor:
+        """``points (B, N, 3)`` camera frame (m) in the frame of the pose ``(R (B, 3, 3), t (B,
+        3))``, ``(B, N, 3)`` metres: ``R^T (x - t)``, except (``ray_tolerance`` > 0) that a point
+        farther than the tolerance outside its class's surface's bounding box is replaced by
+        where its camera ray (the camera centre through the point) meets the posed surface. No
+        gradient reaches the pose through the replacement (pass a detached pose)."""
+        local = self.local_coordinates(points, R, t)
+        if self.ray_tolerance <= 0 or self.surface.shape[1] == 0:
+            return local
+        with torch.no_grad():
+            surface = self.surface[obj_id]  # (B, S, 3) object frame
+            lo, hi = surface.amin(1, keepdim=True), surface.amax(1, keepdim=True)  # (B, 1, 3)
+            tol = self.ray_tolerance
+            far = ((local < lo - tol) | (local > hi + tol)).any(-1)  # (B, N)
+            far = far & self.surface_set[obj_id][:, None]
+            posed = surface @ R.transpose(1, 2) + t[:, None]  # (B, S, 3) camera frame
+            ray = points / points.norm(dim=-1, keepdim=True).clamp_min(1e-9)  # (B, N, 3)
+            along = ray @ posed.transpose(1, 2)  # (B, N, S): each surface point's depth on the ray
+            dist2 = posed.square().sum(-1)  # (B, S): its squared distance from the camera
+            if torch.compiler.is_exporting():  # static shapes: every point, then the mask
+                hit = self._ray_hit(along, dist2[:, None])  # (B, N)
+                on_ray = surface.gather(1, hit[..., None].expand(-1, -1, 3))
+                return torch.where(far[..., None], on_ray, local)
+            b, n = far.nonzero(as_tuple=True)  # only the far points: their count varies
+            hit = self._ray_hit(along[b, n], dist2[b])  # (M,)
+        return local.index_put((b, n), surface[b, hit])
+
+    def _ray_hit(self, along: torch.Tensor, dist2: torch.Tensor) -> torch.Tensor:
+        """Which surface point a camera ray meets, from each surface point's depth along the ray
+        ``along (..., S)`` and squared distance from the camera ``dist2`` (broadcast to it), m:
+        of the points within ``ray_radius`` of the ray, the one nearest it on the layer nearest
+        the camera (within ``ray_radius`` of the nearest's depth); where none is that near, the
+        one nearest the ray. ``(...)`` int64 indices into S."""
+        off2 = (dist2 - along.square()).clamp_min(0.0)  # squared distance from the ray
+        near = off2 < self.ray_radius**2
+        front = along.masked_fill(~near, 1e3).amin(-1, keepdim=True)  # (..., 1)
+        layer = near & (along < front + self.ray_radius)
+        return (off2 + (~layer).to(off2.dtype) * 1e3).argmin(-1)
 
     def colour_at(self, x: torch.Tensor, obj_id: torch.Tensor) -> torch.Tensor:
         """``x (B, M, 3)`` object coordinates (m) -> the field's colours ``(B, M, 3)``."""
@@ -250,7 +308,7 @@ class AppearanceCopyClassifier(_CopyField):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         P = self.voting_points()
         colours, points = colours[:, :P], points[:, :P]
-        local = self.local_coordinates(points, R, t)  # (B, N, 3)
+        local = self.read_along_rays(points, R, t, obj_id)  # (B, N, 3)
         w = self.inlier_weights(local, obj_id)[:, None, :, None]  # (B, 1, N, 1)
         logits, fit = self._vote(colours, local, w, copies, obj_id, valid)
         if self.search_offset > 0 and not self.training:
@@ -299,7 +357,7 @@ class AppearanceCopyClassifier(_CopyField):
         over the voting points (the inliers, with an ``inlier_radius``)."""
         P = self.voting_points()
         colours, points = colours[:, :P], points[:, :P]
-        local = self.local_coordinates(points, R, t)  # (B, N, 3)
+        local = self.read_along_rays(points, R, t, obj_id)  # (B, N, 3)
         w = self.inlier_weights(local, obj_id)[..., None]  # (B, N, 1)
         return ((self.colour_at(local, obj_id) - colours).square() * w).sum(1).mean(-1)
 

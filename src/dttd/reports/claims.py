@@ -1,5 +1,9 @@
 """The paper's claims of a sweep (``claims:`` in its file) as paired differences on the same
-seeds and test instances, each with its interval, the paper's own difference and a verdict."""
+seeds and test instances, each with its interval, the paper's own difference and a verdict.
+
+Every claim is read on the figures of :data:`CLAIM_KEYS`, each from its per-instance column
+(:data:`dttd.reports.stats.FIGURE_COLUMNS`); a job whose outputs lack a figure's column (written
+before it existed) gives that figure a reading that says so, and the other figures stay."""
 
 from __future__ import annotations
 
@@ -9,10 +13,12 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from dttd.metrics.spec import metric
+from dttd.metrics.spec import PAPER_KEYS, metric
 from dttd.reports.formatting import markdown_section, short_key
-from dttd.reports.results import Table, TableRow
+from dttd.reports.results import JobResult, Table, TableRow
 from dttd.reports.stats import (
+    DERIVED_COLUMNS,
+    FIGURE_COLUMNS,
     Interval,
     align_runs,
     bootstrap_difference,
@@ -24,8 +30,11 @@ from dttd.reports.sweep import ClaimSpec, SweepSpec
 # --------------------------------------------------------------------------------------------
 # The paper's claims: paired differences on the same seeds and test instances
 # --------------------------------------------------------------------------------------------
-#: The figures every claim is read on (the paper's two AUCs).
-CLAIM_KEYS: tuple[str, ...] = ("add_auc", "adds_auc")
+#: The figures every claim is read on: the paper's two AUCs, the median rotation error up to
+#: the objects' appearance symmetries (degrees, lower is better: the difference of the two rows'
+#: medians) and BOP's AR MSSD (the mean of the instances' MSSD recalls). Labels, decimals and
+#: the direction of each come from :mod:`dttd.metrics.spec`.
+CLAIM_KEYS: tuple[str, ...] = ("add_auc", "adds_auc", "rot_err_sym_median", "mssd_ar")
 
 
 @dataclass
@@ -40,7 +49,17 @@ class ClaimResult:
     reading: str  # the verdict, or why nothing was measured
 
 
-def _paired(a: TableRow | None, b: TableRow | None) -> tuple[list, list] | str:
+@dataclass
+class _Pair:
+    """The per-instance columns of the seeds both rows finished, aligned on the same instances:
+    ``runs_a[s]`` and ``runs_b[s]`` share a seed; ``jobs`` are their jobs, ``runs_a`` first."""
+
+    runs_a: list[dict]
+    runs_b: list[dict]
+    jobs: list[JobResult]
+
+
+def _paired(a: TableRow | None, b: TableRow | None) -> _Pair | str:
     """Aligned per-instance runs of the seeds both rows finished, or why there are none."""
     if a is None or b is None:
         return "row not in this sweep's results"
@@ -49,7 +68,8 @@ def _paired(a: TableRow | None, b: TableRow | None) -> tuple[list, list] | str:
     seeds = [s for s in seeds_a if s in seeds_b]
     if not seeds:
         return "no seed finished for both rows"
-    runs = [seeds_a[s].instances for s in seeds] + [seeds_b[s].instances for s in seeds]
+    jobs = [seeds_a[s] for s in seeds] + [seeds_b[s] for s in seeds]
+    runs = [r.instances for r in jobs]
     present = [run for run in runs if run is not None]
     if len(present) != len(runs):
         return "a job wrote no per-instance figures"
@@ -57,7 +77,20 @@ def _paired(a: TableRow | None, b: TableRow | None) -> tuple[list, list] | str:
         aligned = align_runs(present, f"{a.label} vs {b.label}")
     except ValueError as err:
         return str(err)
-    return aligned[: len(seeds)], aligned[len(seeds) :]
+    return _Pair(aligned[: len(seeds)], aligned[len(seeds) :], jobs)
+
+
+def _lacking(pairs: Sequence[_Pair], key: str) -> str | None:
+    """Why figure ``key`` cannot be read on ``pairs`` (the first job whose outputs lack its
+    per-instance column, by the file's columns it needs), or None where every job has it."""
+    column = FIGURE_COLUMNS[key]
+    for pair in pairs:
+        for job, run in zip(pair.jobs, [*pair.runs_a, *pair.runs_b]):
+            if column not in run:
+                sources = DERIVED_COLUMNS.get(column, (column,))
+                what = " and ".join(c for c in sources if c not in run) or column
+                return f"no per-instance {what} in this job's outputs (job {job.job.key})"
+    return None
 
 
 def _published_difference(a: TableRow | None, b: TableRow | None, key: str) -> float | None:
@@ -93,10 +126,13 @@ def build_claims(spec: SweepSpec, table: Table) -> list[ClaimResult]:
             for key in CLAIM_KEYS:
                 higher = metric(key).higher_is_better is not False
                 published = _published_difference(a, b, key)
-                if isinstance(pair, str):
-                    out.append(ClaimResult(claim, _where(params), key, published, None, pair))
+                reason = pair if isinstance(pair, str) else _lacking([pair], key)
+                if reason is not None or isinstance(pair, str):
+                    out.append(
+                        ClaimResult(claim, _where(params), key, published, None, str(reason))
+                    )
                     continue
-                interval = bootstrap_difference(*pair, key)
+                interval = bootstrap_difference(pair.runs_a, pair.runs_b, key)
                 out.append(
                     ClaimResult(
                         claim, _where(params), key, published, interval, verdict(interval, higher)
@@ -130,11 +166,17 @@ def _growth(
             reason = pair_high if isinstance(pair_high, str) else pair_low
             out.append(ClaimResult(claim, where, key, None, None, str(reason)))
             continue
-        if len(pair_high[0]) != len(pair_low[0]):
+        if len(pair_high.runs_a) != len(pair_low.runs_a):
             reason = "different seeds finished at the two values"
             out.append(ClaimResult(claim, where, key, None, None, reason))
             continue
-        interval = bootstrap_difference_of_differences(pair_high, pair_low, key)
+        lacking = _lacking([pair_high, pair_low], key)
+        if lacking is not None:
+            out.append(ClaimResult(claim, where, key, None, None, lacking))
+            continue
+        interval = bootstrap_difference_of_differences(
+            (pair_high.runs_a, pair_high.runs_b), (pair_low.runs_a, pair_low.runs_b), key
+        )
         out.append(ClaimResult(claim, where, key, None, interval, verdict(interval, higher)))
     return out
 
@@ -147,12 +189,14 @@ def _claim_cells(results: Sequence[ClaimResult]) -> tuple[list[str], list[list[s
     body = []
     for r in results:
         growth = " (growth)" if " vs " in r.where else ""
-        published = "not published" if r.published is None else f"{r.published:+.2f}"
+        d = metric(r.key).decimals
+        published = "not published" if r.published is None else f"{r.published:+.{d}f}"
         if r.measured is None:
             measured, seeds = "not measured", ""
         else:
             m = r.measured
-            measured, seeds = f"{m.mean:+.2f} [{m.lo:+.2f}, {m.hi:+.2f}]", str(m.seeds)
+            measured = f"{m.mean:+.{d}f} [{m.lo:+.{d}f}, {m.hi:+.{d}f}]"
+            seeds = str(m.seeds)
         body.append(
             [
                 r.claim.claim + growth, r.where or "-", metric(r.key).label, published,
@@ -162,13 +206,25 @@ def _claim_cells(results: Sequence[ClaimResult]) -> tuple[list[str], list[list[s
     return headers, body
 
 
+def _labels(higher: bool) -> str:
+    return ", ".join(
+        metric(k).label for k in CLAIM_KEYS if (metric(k).higher_is_better is not False) == higher
+    )
+
+
 CLAIMS_NOTE = (
     "Each claim reads better - than on the same seeds and the same test instances (a paired "
-    "difference; growth: the difference at the largest swept value minus at the smallest). "
-    "Interval: 95 %, bootstrap over seeds and test instances (2000 draws, seeds and instances "
-    "resampled together for both rows). Reading: reproduced (the interval lies above 0), not "
-    "reproduced (reversed: below 0), within noise (undecided: it includes 0). The paper's "
-    "difference comes from its DTTD-Mobile tables; it publishes none for growth."
+    "difference; growth: the difference at the largest swept value minus at the smallest), on "
+    f"{', '.join(metric(k).label for k in CLAIM_KEYS)} (R err sym.: the rotation error minimal "
+    "over each object's appearance symmetries; a median's difference is that of the two rows' "
+    "medians, AR MSSD's that of the means of the instances' MSSD recalls). Interval: 95 %, "
+    "bootstrap over seeds and test instances (2000 draws, seeds and instances resampled together "
+    "for both rows). Reading: reproduced (the interval lies on the better side of 0: above it "
+    f"for {_labels(True)}; below it for {_labels(False)}), not reproduced (reversed: on the "
+    "other side), within noise (undecided: it includes 0); no per-instance ... (the job's "
+    "outputs lack a column the figure is computed from). The paper's difference comes from its "
+    "DTTD-Mobile tables; it publishes none for growth or for "
+    f"{', '.join(metric(k).label for k in CLAIM_KEYS if k not in PAPER_KEYS)}."
 )
 
 

@@ -35,7 +35,8 @@ def _fmt_interval(interval: Interval, digits: int = 2, mean: float | None = None
 
 def _measured_cell(row: TableRow, key: str, digits: int = 2, pm: str = " ± ") -> str:
     """``mean [95 % interval]`` where the jobs wrote per-instance figures, else ``mean ± std``
-    over seeds (e.g. AR MSSD, depth-ADD, the baseline rows)."""
+    over seeds (e.g. AR MSPD, depth-ADD, the baseline rows; AR MSSD of jobs whose
+    ``per_instance.csv`` has no ``diameter``)."""
     if not row.finished:
         return row.state  # failed / incomplete / missing: a marked gap, never an empty cell
     mean, std = row.stat(key)

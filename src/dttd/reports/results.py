@@ -174,7 +174,7 @@ class TableRow:
             return None
         if key not in self._intervals:  # the same figure in the Markdown, LaTeX and CSV files
             runs = self.aligned_instances()
-            ok = runs is not None and FIGURE_COLUMNS[key] in runs[0]
+            ok = runs is not None and all(FIGURE_COLUMNS[key] in run for run in runs)
             self._intervals[key] = bootstrap_figure(runs, key) if ok else None  # type: ignore[arg-type]
         return self._intervals[key]
 

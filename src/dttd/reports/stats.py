@@ -2,12 +2,12 @@
 
 A table cell is one variant at one swept value, trained with ``S`` seeds and scored on the same
 ``n`` test instances (the generated test split does not depend on the training seed). Its figure
-is the mean over seeds of a pooled figure (ADD AUC, a rate, a median) over the instances. The
-interval resamples both sources of variation, hierarchically: one draw picks ``S`` seeds with
-replacement and ``n`` instances with replacement (the same instances for every seed, so a hard
-instance stays hard in every seed of the draw), and recomputes the mean over the drawn seeds. The
-95 % interval is the 2.5-97.5 percentile range of 2000 draws (a fixed generator seed: a rebuilt
-table prints the same interval).
+is the mean over seeds of a pooled figure (ADD AUC, a rate, a median, an average recall) over
+the instances. The interval resamples both sources of variation, hierarchically: one draw picks
+``S`` seeds with replacement and ``n`` instances with replacement (the same instances for every
+seed, so a hard instance stays hard in every seed of the draw), and recomputes the mean over the
+drawn seeds. The 95 % interval is the 2.5-97.5 percentile range of 2000 draws (a fixed generator
+seed: a rebuilt table prints the same interval).
 
 A paired difference (variant A minus variant B) uses jobs of both variants with the same seed
 and the same test instances: every draw takes the same seeds and instances for A and B, so how
@@ -30,9 +30,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dttd.metrics.functional import MSSD_THRESHOLDS
 from dttd.reports.legacy_names import upgrade_columns
 
 __all__ = [
+    "DERIVED_COLUMNS",
     "FIGURES",
     "FIGURE_COLUMNS",
     "Interval",
@@ -40,17 +42,42 @@ __all__ = [
     "bootstrap_difference",
     "bootstrap_difference_of_differences",
     "bootstrap_figure",
+    "instance_mssd_recall",
     "read_per_instance",
     "verdict",
 ]
+
+#: Per-instance columns computed on reading ``test/per_instance.csv`` -> the file's columns they
+#: are computed from (a file without one of those has no such column).
+DERIVED_COLUMNS: dict[str, tuple[str, ...]] = {"mssd_recall": ("mssd", "diameter")}
+
+
+def instance_mssd_recall(
+    mssd: np.ndarray, diameter: np.ndarray, thresholds: Sequence[float] = MSSD_THRESHOLDS
+) -> np.ndarray:
+    """Each instance's share of BOP's MSSD thresholds it passes (``MSSD < tau * diameter``).
+
+    Args:
+        mssd: ``(n,)`` per-instance MSSD, metres (non-finite: a failure, passes none).
+        diameter: ``(n,)`` the instances' object diameters, metres.
+        thresholds: fractions of the diameter (BOP: 0.05, 0.10, ..., 0.50).
+    Returns:
+        ``(n,)`` float64 in ``[0, 1]``; its mean over instances is
+        :func:`dttd.metrics.functional.mssd_recall` (AR MSSD) / 100.
+    """
+    e = np.asarray(mssd, dtype=np.float64)[:, None]
+    d = np.asarray(diameter, dtype=np.float64)[:, None]
+    tau = np.asarray(thresholds, dtype=np.float64)[None, :]
+    return (e < tau * d).mean(axis=1)  # NaN compares False: a failure
 
 
 def read_per_instance(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """``test/per_instance.csv`` -> every column as an ``(n,)`` array: ``frame`` and ``name``
     (str), ``obj_id`` (int64), the rest float64 (``add``, ``adds``, ``add_or_adds``, ``depth_add``,
-    ``trans_err`` in metres, ``rot_err*_deg`` in degrees; non-finite values are failures).
-    A file written before a column's rename loads under the column's current name
-    (:mod:`dttd.reports.legacy_names`)."""
+    ``trans_err``, ``mssd``, ``diameter`` in metres, ``rot_err*_deg`` in degrees; non-finite
+    values are failures), plus :data:`DERIVED_COLUMNS` where the file has their sources
+    (``mssd_recall``: :func:`instance_mssd_recall`). A file written before a column's rename
+    loads under the column's current name (:mod:`dttd.reports.legacy_names`)."""
     with open(path, newline="", encoding="utf-8") as f:
         reader = csv.DictReader(f)
         rows = list(reader)
@@ -69,6 +96,8 @@ def read_per_instance(path: str | os.PathLike) -> dict[str, np.ndarray]:
             out[column] = np.array([int(v) for v in values], dtype=np.int64)
         else:
             out[column] = np.array([float(v) for v in values], dtype=np.float64)
+    if "mssd_recall" not in out and set(DERIVED_COLUMNS["mssd_recall"]) <= out.keys():
+        out["mssd_recall"] = instance_mssd_recall(out["mssd"], out["diameter"])
     return out
 
 
@@ -121,6 +150,14 @@ def _median(column: str) -> Callable[[Mapping[str, np.ndarray]], np.ndarray]:
     return figure
 
 
+def _mean_percent(column: str) -> Callable[[Mapping[str, np.ndarray]], np.ndarray]:
+    def figure(x: Mapping[str, np.ndarray]) -> np.ndarray:
+        v = x[column]
+        return np.where(np.isfinite(v), v, 0.0).mean(axis=1) * 100.0  # NaN: a failure
+
+    return figure
+
+
 def _auc(column: str) -> Callable[[Mapping[str, np.ndarray]], np.ndarray]:
     def figure(x: Mapping[str, np.ndarray]) -> np.ndarray:
         return auc_rows(x[column])
@@ -128,15 +165,18 @@ def _auc(column: str) -> Callable[[Mapping[str, np.ndarray]], np.ndarray]:
     return figure
 
 
-#: Figure key (as in :mod:`dttd.metrics.spec`) -> the ``test/per_instance.csv`` column it is
-#: computed from; :data:`FIGURES` holds the functions of per-instance columns ``(B, n)`` ->
-#: ``(B,)``, each equal to what the metric code computes over the same instances (tested).
+#: Figure key (as in :mod:`dttd.metrics.spec`) -> the per-instance column it is computed from
+#: (a ``test/per_instance.csv`` column or one of :data:`DERIVED_COLUMNS`); :data:`FIGURES` holds
+#: the functions of per-instance columns ``(B, n)`` -> ``(B,)``, each equal to what the metric
+#: code computes over the same instances (tested): an AUC, a rate or a median (percent, metres,
+#: degrees), and AR MSSD as the mean of the instances' ``mssd_recall`` (x100).
 FIGURE_COLUMNS: dict[str, str] = {
     "add_auc": "add", "adds_auc": "adds", "add_or_adds_auc": "add_or_adds",
     "add_lt_1cm": "add", "add_lt_2cm": "add", "adds_lt_1cm": "adds", "adds_lt_2cm": "adds",
     "add_or_adds_lt_1cm": "add_or_adds", "add_or_adds_lt_2cm": "add_or_adds",
     "rot_err_median": "rot_err_deg", "rot_err_sym_median": "rot_err_sym_deg",
     "rot_err_shape_median": "rot_err_shape_deg", "trans_err_median": "trans_err",
+    "mssd_ar": "mssd_recall",
 }  # fmt: skip
 
 
@@ -145,6 +185,8 @@ def _make_figure(key: str, column: str) -> Callable[[Mapping[str, np.ndarray]], 
         return _auc(column)
     if "_lt_" in key:
         return _rate(column, float(key.rsplit("_lt_", 1)[1].removesuffix("cm")) / 100.0)
+    if key.endswith("_ar"):
+        return _mean_percent(column)
     return _median(column)
 
 

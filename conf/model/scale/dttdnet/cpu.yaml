@@ -34,3 +34,4 @@ copy_fit_pose: gt          # the field is fitted where the pixels lie under the 
 copy_points: 64            # points that vote for the copy (a marker's cap, a bottle's print)
 copy_points_eval: 128      # at test time every point votes (the vote's cost matters less there)
 copy_grid_size: 24         # the colour field as a table per object (models/colour_grid.py)
+copy_ray_tolerance: 0.005  # a pixel whose depth is off the object votes where its ray meets it
