@@ -550,15 +550,19 @@ def test_a_pixel_whose_depth_is_off_the_object_votes_where_its_ray_meets_it():
     assert torch.equal(read[2:], clf.local_coordinates(true[None], R, t)[0][2:])  # kept
     none = clf.read_along_rays(depth_off[None], R, t, torch.tensor([1]))[0]  # no surface
     assert torch.equal(none, clf.local_coordinates(depth_off[None], R, t)[0])
-    # The vote and the fit read the off-depth pixels as if their depth were right.
+    # In eval mode the vote, and in both modes the fit, read the off-depth pixels as if their
+    # depth were right; the training vote reads them where the depth puts them.
     gen = torch.Generator().manual_seed(3)
     colours = torch.randn(1, 4, 3, generator=gen)
     copies = torch.eye(4).repeat(1, 3, 1, 1)
     copies[0, 1:, :3, :3] = random_rotation(2, generator=gen)
-    with_ray = [clf(colours, p[None], R, t, copies, obj)[0] for p in (true, depth_off)]
-    assert torch.allclose(with_ray[0], with_ray[1])
+    training = [clf(colours, p[None], R, t, copies, obj)[0] for p in (true, depth_off)]
+    assert not torch.allclose(training[0], training[1])
     fits = [clf.fit_at(colours, p[None], R, t, obj) for p in (true, depth_off)]
     assert torch.allclose(fits[0], fits[1])
+    clf.eval()
+    with_ray = [clf(colours, p[None], R, t, copies, obj)[0] for p in (true, depth_off)]
+    assert torch.allclose(with_ray[0], with_ray[1])
     clf.ray_tolerance = 0.0
     assert not torch.allclose(clf(colours, depth_off[None], R, t, copies, obj)[0], with_ray[0])
     # Under a rotated pose too: the ray's hit, in the object frame.

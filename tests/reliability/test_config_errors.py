@@ -83,6 +83,8 @@ VALIDATE_ERRORS = [
     ("no points", "model.num_points=0", ["model.num_points=0", ">= 1"]),
     ("epochs not a number", "trainer.max_epochs=abc", ["trainer.max_epochs='abc'", "integer"]),
     ("crop size not a multiple of 8", "data.crop_size=7", ["data.crop_size=7", "multiple of 8"]),
+    ("negative ray tolerance", "model.copy_ray_tolerance=-0.01",
+     ["model.copy_ray_tolerance=-0.01", ">= 0"]),
     ("learning-rate scale 0", "+optim.lr_scale.AppearanceCopyClassifier=0",
      ["optim.lr_scale", "> 0"]),
 ]  # fmt: skip

@@ -145,7 +145,8 @@ class DTTDNet(SymmetryCopies, nn.Module):
     copy_ray_tolerance: with ``copy_classifier="appearance"``, > 0 (m): a voting point whose
         depth puts it farther than that from the object's surface under the pose is read where
         its pixel's camera ray meets the posed surface (the depth of a thin or dark object is
-        often the room behind it); 0: where its depth puts it.
+        often the room behind it), in the colour field's fit and in the eval-mode vote; 0: where
+        its depth puts it.
     decoder_init_scale: initial gain of the decoder's final LayerNorm (1.0 as official: the
         reconstruction starts with a spread of about 1 m against centimetre-sized objects, and
         the Chamfer term dominates the first part of training; e.g. 0.03 starts it object-sized).

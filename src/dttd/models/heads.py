@@ -157,7 +157,9 @@ class AppearanceCopyClassifier(_CopyField):
     ``ray_tolerance`` (m) > 0: a voting point farther than that outside the surface's bounding
     box under the pose is read where its pixel's camera ray meets the posed surface instead (of
     the surface points within ``ray_radius`` of the ray, the one nearest it on the layer nearest
-    the camera; the one nearest the ray where none is that near), in the vote and in the fit. A pixel's colour is the object's whatever its
+    the camera; the one nearest the ray where none is that near), in the fit and in the
+    eval-mode vote (early in training the raw pose is far off, so most points would take the
+    ray there, at a cost of a fifth of the step; the fit is at the ground truth). A pixel's colour is the object's whatever its
     depth says, and under DTTD-Mobile-level noise the depth of a thin or dark object is often
     the room behind it or a neighbour's (a standing marker's points mostly are): the vote then
     reads the print where the colour came from, not where the depth put it. Uses the same
@@ -308,7 +310,10 @@ class AppearanceCopyClassifier(_CopyField):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         P = self.voting_points()
         colours, points = colours[:, :P], points[:, :P]
-        local = self.read_along_rays(points, R, t, obj_id)  # (B, N, 3)
+        if self.training:  # the raw pose is far off early on: most points would take the ray
+            local = self.local_coordinates(points, R, t)  # (B, N, 3)
+        else:
+            local = self.read_along_rays(points, R, t, obj_id)
         w = self.inlier_weights(local, obj_id)[:, None, :, None]  # (B, 1, N, 1)
         logits, fit = self._vote(colours, local, w, copies, obj_id, valid)
         if self.search_offset > 0 and not self.training:
