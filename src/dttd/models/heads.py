@@ -158,8 +158,9 @@ class AppearanceCopyClassifier(_CopyField):
     box under the pose is read where its pixel's camera ray meets the posed surface instead (of
     the surface points within ``ray_radius`` of the ray, the one nearest it on the layer nearest
     the camera; the one nearest the ray where none is that near), in the fit and in the
-    eval-mode vote (early in training the raw pose is far off, so most points would take the
-    ray there, at a cost of a fifth of the step; the fit is at the ground truth). A pixel's colour is the object's whatever its
+    eval-mode vote (early in training the raw pose is far off and most points would take the
+    ray in the training vote: 2320 steps in the main job's 13 minutes with it, 2518 without;
+    the fit is at the ground truth, where only the noisy points do). A pixel's colour is the object's whatever its
     depth says, and under DTTD-Mobile-level noise the depth of a thin or dark object is often
     the room behind it or a neighbour's (a standing marker's points mostly are): the vote then
     reads the print where the colour came from, not where the depth put it. Uses the same
