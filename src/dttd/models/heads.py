@@ -5,6 +5,10 @@ output rows of each instance's class are evaluated: the last layer's weights are
 batch element, so a batch may mix classes (the official code uses the first element's class for
 the whole batch). The layout of the last layer (class-major, ``class * k + j``) is the official one.
 
+Over 500 lines, one job: what reads a pose off the fused features (the per-class heads, the
+rotation forms, the symmetry copies and the copy classifiers that pick one of them); most of the
+length is :class:`AppearanceCopyClassifier`, whose field, vote, fit and ray reading share its
+surface and copies and are one class.
 """
 
 from __future__ import annotations
